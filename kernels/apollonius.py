@@ -1,0 +1,826 @@
+"""Tangent spheres of balls, trisector edges and edge tracing for the Voronoi diagram of balls.
+
+Geometry (float64 throughout; d(p, ball m) = |p - c_m| - r_m):
+
+A sphere of centre p and signed radius t is *tangent* to ball m when |p - c_m| = r_m + t.
+For three balls a, b, c subtracting the tangency equations leaves two linear equations, so
+the tangent centres are ``p = o + t*q1 + mu*nh`` where ``nh`` is the unit normal of the plane of
+the three centres, ``o + t*q1`` is the in-plane part and ``mu`` the signed distance from that plane;
+the first equation becomes ``g(t) = alpha*t^2 + 2*beta*t + gamma = mu^2``. This curve -- the
+*trisector* of (a, b, c), a Voronoi edge where it is empty -- is a planar conic:
+
+- ``alpha >= 0``: one open branch (hyperbola or parabola), parameterised monotonically by ``mu``;
+  its radius t is smallest at mu = 0 and grows with |mu|.
+- ``alpha < 0``: a closed ellipse, parameterised by the angle
+  ``theta = atan2(mu / sqrt(gmax), (t - tc) / sqrt(gmax / -alpha))``.
+
+A fourth ball e meets the trisector where a linear equation in (t, mu) holds, so a quadruple has
+0, 1 or 2 tangent spheres (:func:`trisector_cut`). Tracing an edge from a vertex means sliding the
+tangent sphere along the trisector until it first touches another ball: the smallest positive
+parameter step over all candidates. The candidates are gathered from a uniform grid of the ball
+centres (:class:`BallGrid`) in a ball around c_a whose radius certifies the result: every sphere on
+the traced arc is tangent to ball a and has radius at most ``tmax``, so any ball e that can enter
+one satisfies ``|c_e - c_a| < r_a + r_e + 2*tmax``; the search radius grows until it covers that
+bound for the arc actually found (see :func:`trace_edge`).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+F64_INF = wp.constant(wp.float64(1.0e300))
+TWO_PI = wp.constant(wp.float64(6.283185307179586))
+
+# kinds of a trisector
+TRI_NONE = wp.constant(0)
+TRI_OPEN = wp.constant(1)
+TRI_ELLIPSE = wp.constant(2)
+
+
+@wp.struct
+class Trisector:
+    """The curve of centres of spheres tangent to three balls (see module docstring)."""
+
+    o: wp.vec3d  # centre of the in-plane family at t = 0 [length]
+    q1: wp.vec3d  # derivative of the in-plane centre with respect to t [1]
+    nh: wp.vec3d  # unit normal of the plane of the three centres
+    alpha: wp.float64
+    beta: wp.float64
+    gamma: wp.float64
+    tmin: wp.float64  # smallest admissible radius: -min(r_a, r_b, r_c)
+    tc: wp.float64  # ellipse: centre value of t
+    at: wp.float64  # ellipse: half range of t
+    mu_ax: wp.float64  # ellipse: half range of mu
+    kind: int
+
+
+@wp.struct
+class BallGrid:
+    """Uniform grid over the ball centres, cell lists in CSR form.
+
+    ``cell_start`` has ``nx*ny*nz + 1`` entries; balls of cell c are
+    ``cell_balls[cell_start[c]:cell_start[c+1]]``.
+    """
+
+    lower: wp.vec3d
+    h: wp.float64
+    nx: int
+    ny: int
+    nz: int
+    cell_start: wp.array(dtype=int)
+    cell_balls: wp.array(dtype=int)
+
+
+@wp.func
+def make_trisector(
+    A: wp.vec3d, ra: wp.float64, B: wp.vec3d, rb: wp.float64, C: wp.vec3d, rc: wp.float64
+) -> Trisector:
+    tri = Trisector()
+    zero = wp.float64(0.0)
+    half = wp.float64(0.5)
+    one = wp.float64(1.0)
+    tri.kind = TRI_NONE
+    tri.tmin = -wp.min(ra, wp.min(rb, rc))
+    Bp = B - A
+    Cp = C - A
+    n = wp.cross(Bp, Cp)
+    nn = wp.dot(n, n)
+    BB = wp.dot(Bp, Bp)
+    CC = wp.dot(Cp, Cp)
+    BC = wp.dot(Bp, Cp)
+    if nn <= wp.float64(1.0e-24) * BB * CC:
+        return tri
+    hB = half * (BB - rb * rb + ra * ra)
+    hC = half * (CC - rc * rc + ra * ra)
+    dB = rb - ra
+    dC = rc - ra
+    x0 = (CC * hB - BC * hC) / nn
+    y0 = (BB * hC - BC * hB) / nn
+    x1 = -(CC * dB - BC * dC) / nn
+    y1 = -(BB * dC - BC * dB) / nn
+    q0 = x0 * Bp + y0 * Cp
+    q1 = x1 * Bp + y1 * Cp
+    tri.o = A + q0
+    tri.q1 = q1
+    tri.nh = n / wp.sqrt(nn)
+    alpha = one - wp.dot(q1, q1)
+    beta = ra - wp.dot(q0, q1)
+    gamma = ra * ra - wp.dot(q0, q0)
+    tri.alpha = alpha
+    tri.beta = beta
+    tri.gamma = gamma
+    if alpha >= zero:
+        tri.kind = TRI_OPEN
+    else:
+        gmax = gamma - beta * beta / alpha
+        if gmax <= zero:
+            return tri
+        tri.tc = -beta / alpha
+        tri.at = wp.sqrt(gmax / (-alpha))
+        tri.mu_ax = wp.sqrt(gmax)
+        # the whole ellipse must have admissible radii (t >= -min r); otherwise no trisector
+        if tri.tc - tri.at < tri.tmin - wp.float64(1.0e-12) * (one + wp.abs(tri.tmin)):
+            return tri
+        tri.kind = TRI_ELLIPSE
+    return tri
+
+
+@wp.func
+def trisector_point(tri: Trisector, t: wp.float64, mu: wp.float64) -> wp.vec3d:
+    return tri.o + t * tri.q1 + mu * tri.nh
+
+
+@wp.func
+def trisector_param(tri: Trisector, t: wp.float64, mu: wp.float64) -> wp.float64:
+    """Curve parameter: mu on an open branch, the angle theta on an ellipse."""
+    if tri.kind == TRI_ELLIPSE:
+        return wp.atan2(mu / tri.mu_ax, (t - tri.tc) / tri.at)
+    return mu
+
+
+@wp.func
+def trisector_t_at(tri: Trisector, s: wp.float64) -> wp.float64:
+    """Radius t at curve parameter s."""
+    if tri.kind == TRI_ELLIPSE:
+        return tri.tc + tri.at * wp.cos(s)
+    # larger root of alpha t^2 + 2 beta t + gamma - s^2 = 0
+    d = wp.max(tri.beta * tri.beta - tri.alpha * (tri.gamma - s * s), wp.float64(0.0))
+    sd = wp.sqrt(d)
+    if tri.alpha > wp.float64(1.0e-3):
+        return (-tri.beta + sd) / tri.alpha
+    return (s * s - tri.gamma) / (tri.beta + sd)
+
+
+@wp.func
+def trisector_mu_at(tri: Trisector, s: wp.float64) -> wp.float64:
+    if tri.kind == TRI_ELLIPSE:
+        return tri.mu_ax * wp.sin(s)
+    return s
+
+
+@wp.func
+def trisector_tangent(tri: Trisector, t: wp.float64, mu: wp.float64) -> wp.vec3d:
+    """Direction of increasing curve parameter at (t, mu), up to a positive factor."""
+    v = mu * tri.q1 + (tri.alpha * t + tri.beta) * tri.nh
+    if tri.kind == TRI_ELLIPSE:
+        return -v
+    return v
+
+
+@wp.func
+def root_admissible(tri: Trisector, t: wp.float64, rmin4: wp.float64) -> bool:
+    one = wp.float64(1.0)
+    if t + rmin4 < -wp.float64(1.0e-12) * (one + wp.abs(t)):
+        return False
+    if tri.kind == TRI_OPEN:
+        # the other branch of the squared equation has alpha t + beta < 0
+        if tri.alpha * t + tri.beta < -wp.float64(1.0e-9) * (one + wp.abs(tri.beta)):
+            return False
+    return True
+
+
+@wp.func
+def trisector_cut(
+    tri: Trisector, m0: wp.float64, m1: wp.float64, k: wp.float64, kscale: wp.float64
+) -> wp.vec4d:
+    """Points of the trisector where ``m0 - t*m1 - mu*k = 0``.
+
+    Returns (t1, mu1, t2, mu2); a missing root has t = +inf. ``kscale`` is the length that makes
+    k dimensionless (|k| below 1e-12*kscale is treated as exactly 0: two roots mirrored in the
+    centres' plane).
+    """
+    inf = F64_INF
+    zero = wp.float64(0.0)
+    res = wp.vec4d(inf, zero, inf, zero)
+    if wp.abs(k) <= wp.float64(1.0e-12) * kscale:
+        if m1 == zero:
+            return res
+        t0 = m0 / m1
+        g = tri.alpha * t0 * t0 + wp.float64(2.0) * tri.beta * t0 + tri.gamma
+        if g < zero:
+            return res
+        sg = wp.sqrt(g)
+        return wp.vec4d(t0, sg, t0, -sg)
+    k2 = k * k
+    a2 = m1 * m1 - k2 * tri.alpha
+    a1 = -wp.float64(2.0) * (m0 * m1 + k2 * tri.beta)
+    a0 = m0 * m0 - k2 * tri.gamma
+    scale = wp.max(wp.abs(a2), wp.max(wp.abs(a1), wp.abs(a0)))
+    if scale == zero:
+        return res
+    ta = inf
+    tb = inf
+    if wp.abs(a2) <= wp.float64(1.0e-14) * scale:
+        if a1 != zero:
+            ta = -a0 / a1
+    else:
+        disc = a1 * a1 - wp.float64(4.0) * a2 * a0
+        if disc < zero:
+            if disc < -wp.float64(1.0e-12) * a1 * a1:
+                return res
+            disc = zero
+        sd = wp.sqrt(disc)
+        qq = wp.float64(-0.5) * (a1 + wp.sign(a1) * sd)
+        if a1 == zero:
+            qq = wp.float64(-0.5) * sd
+        if qq != zero:
+            ta = qq / a2
+            tb = a0 / qq
+        else:
+            ta = zero
+            tb = zero
+    mua = zero
+    mub = zero
+    if ta != inf:
+        mua = (m0 - ta * m1) / k
+    if tb != inf:
+        mub = (m0 - tb * m1) / k
+    return wp.vec4d(ta, mua, tb, mub)
+
+
+@wp.func
+def tangent_to_fourth(
+    tri: Trisector, A: wp.vec3d, ra: wp.float64, E: wp.vec3d, re: wp.float64
+) -> wp.vec4d:
+    """Tangent spheres of the trisector's three balls and ball (E, re): (t1, mu1, t2, mu2)."""
+    Ep = E - A
+    EE = wp.dot(Ep, Ep)
+    hE = wp.float64(0.5) * (EE - re * re + ra * ra)
+    dE = re - ra
+    q0 = tri.o - A
+    m0 = hE - wp.dot(Ep, q0)
+    m1 = dE + wp.dot(Ep, tri.q1)
+    k = wp.dot(Ep, tri.nh)
+    return trisector_cut(tri, m0, m1, k, wp.sqrt(EE) + wp.float64(1.0e-300))
+
+
+@wp.func
+def arc_tmax(
+    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, t0: wp.float64, t1: wp.float64
+) -> wp.float64:
+    """Largest sphere radius on the arc from parameter s0, ``delta`` along ``dir``."""
+    tm = wp.max(t0, t1)
+    if tri.kind == TRI_ELLIPSE:
+        # theta = 0 is the largest radius of the ellipse
+        u = dir * (wp.float64(0.0) - s0)
+        u = u - TWO_PI * wp.floor(u / TWO_PI)
+        if u <= delta:
+            tm = tri.tc + tri.at
+    return tm
+
+
+@wp.func
+def cell_coord(g: BallGrid, x: wp.float64, n: int) -> int:
+    c = int(wp.floor(x / g.h))
+    return wp.clamp(c, 0, n - 1)
+
+
+@wp.struct
+class TraceResult:
+    e: int  # ball met (-1: none)
+    t: wp.float64
+    mu: wp.float64
+    delta: wp.float64  # parameter step from the start
+    degenerate: int  # 1 when another ball is tangent at (numerically) the same point
+    searched: wp.float64  # final search radius
+
+
+@wp.func
+def trace_edge(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    a: int,
+    b: int,
+    c: int,
+    tri: Trisector,
+    s0: wp.float64,
+    t0: wp.float64,
+    dir: wp.float64,
+    excl: int,
+    r_init: wp.float64,
+    r_all: wp.float64,
+) -> TraceResult:
+    """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
+
+    ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an
+    ellipse it counts as met after a full turn). Certified as described in the module docstring.
+    """
+    res = TraceResult()
+    res.e = -1
+    res.degenerate = 0
+    A = centers[a]
+    B = centers[b]
+    C = centers[c]
+    ra = radii[a]
+    rb = radii[b]
+    rc = radii[c]
+    rmin3 = wp.min(ra, wp.min(rb, rc))
+    one = wp.float64(1.0)
+    two = wp.float64(2.0)
+    full = TWO_PI
+    eps_s = wp.float64(1.0e-10)
+    R = r_init
+    for _it in range(64):
+        best = F64_INF
+        second = F64_INF
+        best_e = int(-1)
+        best_t = wp.float64(0.0)
+        best_mu = wp.float64(0.0)
+        tcap = (R - ra - rmax) * wp.float64(0.5)
+        lo = A - wp.vec3d(R, R, R) - g.lower
+        hi = A + wp.vec3d(R, R, R) - g.lower
+        i0 = cell_coord(g, lo[0], g.nx)
+        j0 = cell_coord(g, lo[1], g.ny)
+        k0 = cell_coord(g, lo[2], g.nz)
+        i1 = cell_coord(g, hi[0], g.nx)
+        j1 = cell_coord(g, hi[1], g.ny)
+        k1 = cell_coord(g, hi[2], g.nz)
+        sc = wp.float64(1.0)
+        if tri.kind == TRI_OPEN:
+            sc = one + wp.abs(s0)
+        for kk in range(k0, k1 + 1):
+            for jj in range(j0, j1 + 1):
+                for ii in range(i0, i1 + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        e = g.cell_balls[q]
+                        if e == a or e == b or e == c:
+                            continue
+                        if active[e] == 0:
+                            continue
+                        E = centers[e]
+                        re = radii[e]
+                        if wp.length(E - A) >= ra + re + two * tcap:
+                            continue
+                        if wp.length(E - B) >= rb + re + two * tcap:
+                            continue
+                        if wp.length(E - C) >= rc + re + two * tcap:
+                            continue
+                        roots = tangent_to_fourth(tri, A, ra, E, re)
+                        rmin4 = wp.min(rmin3, re)
+                        for w in range(2):
+                            tr = roots[2 * w]
+                            if tr == F64_INF:
+                                continue
+                            if not root_admissible(tri, tr, rmin4):
+                                continue
+                            mr = roots[2 * w + 1]
+                            s = trisector_param(tri, tr, mr)
+                            dl = dir * (s - s0)
+                            if tri.kind == TRI_ELLIPSE:
+                                dl = dl - full * wp.floor(dl / full)
+                                if dl > full - eps_s:
+                                    dl = dl - full
+                            if e == excl and wp.abs(dl) <= wp.float64(1.0e-7) * sc:
+                                if tri.kind == TRI_ELLIPSE:
+                                    dl = full
+                                else:
+                                    continue
+                            if dl < -eps_s * sc:
+                                continue
+                            if dl <= eps_s * sc:
+                                # tangent at the start too (degenerate): counts only if it enters
+                                p = trisector_point(tri, tr, mr)
+                                ue = wp.normalize(p - E)
+                                ua = wp.normalize(p - A)
+                                tg = trisector_tangent(tri, tr, mr) * dir
+                                if wp.dot(ue - ua, tg) >= wp.float64(0.0):
+                                    continue
+                                dl = wp.float64(0.0)
+                            if dl < best:
+                                second = best
+                                best = dl
+                                best_e = e
+                                best_t = tr
+                                best_mu = mr
+                            elif dl < second:
+                                second = dl
+        if best_e >= 0:
+            tmax = arc_tmax(tri, s0, dir, best, t0, best_t)
+            need = ra + rmax + two * tmax
+            if need <= R * (one + wp.float64(1.0e-12)) or R >= r_all:
+                res.e = best_e
+                res.t = best_t
+                res.mu = best_mu
+                res.delta = best
+                if second - best <= wp.float64(1.0e-8) * sc:
+                    res.degenerate = 1
+                res.searched = R
+                return res
+            R = wp.min(wp.max(need * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
+        else:
+            if R >= r_all:
+                res.searched = R
+                return res
+            if tri.kind == TRI_ELLIPSE:
+                # nothing met on a full turn: certified once R covers the largest sphere on it
+                need_all = ra + rmax + two * (tri.tc + tri.at)
+                if need_all <= R:
+                    res.searched = R
+                    return res
+                R = wp.min(wp.max(need_all * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
+            else:
+                R = wp.min(R * two, r_all)
+    res.searched = R
+    return res
+
+
+# ----------------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.kernel
+def mark_hidden(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    rmax: wp.float64,
+    hidden_by: wp.array(dtype=int),
+):
+    """hidden_by[i] = a ball j containing ball i (|c_i - c_j| + r_i <= r_j), else -1.
+
+    Of two identical balls the one with the larger index is hidden.
+    """
+    i = wp.tid()
+    P = centers[i]
+    ri = radii[i]
+    R = wp.max(rmax - ri, wp.float64(0.0)) * wp.float64(1.000001) + wp.float64(1.0e-12)
+    lo = P - wp.vec3d(R, R, R) - g.lower
+    hi = P + wp.vec3d(R, R, R) - g.lower
+    found = int(-1)
+    for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+        for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+            for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                cell = (kk * g.ny + jj) * g.nx + ii
+                for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                    j = g.cell_balls[q]
+                    if j == i:
+                        continue
+                    rj = radii[j]
+                    d = wp.length(centers[j] - P)
+                    tol = wp.float64(1.0e-12) * (rj + d)
+                    if d + ri <= rj + tol:
+                        # j contains i; if i also contains j they are identical: hide the later one
+                        if d + rj <= ri + tol and j > i:
+                            continue
+                        found = j
+    hidden_by[i] = found
+
+
+@wp.kernel
+def find_nearest(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    r_all: wp.float64,
+    nearest: wp.array(dtype=int),
+    gap: wp.array(dtype=wp.float64),
+):
+    """For each active ball the active ball of smallest gap |c_i - c_j| - r_i - r_j."""
+    i = wp.tid()
+    nearest[i] = -1
+    if active[i] == 0:
+        return
+    P = centers[i]
+    ri = radii[i]
+    R = ri + rmax + g.h
+    best = F64_INF
+    bj = int(-1)
+    for _it in range(64):
+        lo = P - wp.vec3d(R, R, R) - g.lower
+        hi = P + wp.vec3d(R, R, R) - g.lower
+        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        j = g.cell_balls[q]
+                        if j == i or active[j] == 0:
+                            continue
+                        gp = wp.length(centers[j] - P) - ri - radii[j]
+                        if gp < best:
+                            best = gp
+                            bj = j
+        if bj >= 0 and best + ri + rmax <= R:
+            break
+        if R >= r_all:
+            break
+        if bj >= 0:
+            R = wp.min(wp.max(best + ri + rmax, R * wp.float64(1.25)), r_all)
+        else:
+            R = wp.min(R * wp.float64(2.0), r_all)
+    nearest[i] = bj
+    gap[i] = best
+
+
+@wp.func
+def slide_face(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    r_all: wp.float64,
+    i: int,
+    j: int,
+    p0: wp.vec3d,
+    t0: wp.float64,
+    w: wp.vec3d,
+) -> wp.vec4d:
+    """Slide the empty sphere tangent to i and j from p0 along the face, in the plane through
+    c_i, c_j and direction w, to the first third ball. Returns (c, t, mu-unused, y) with c = -1
+    when the face is unbounded that way."""
+    A = centers[i]
+    B = centers[j]
+    ra = radii[i]
+    rb = radii[j]
+    u = wp.normalize(B - A)
+    v = wp.normalize(wp.cross(u, w))
+    one = wp.float64(1.0)
+    two = wp.float64(2.0)
+    R = ra + rmax + two * wp.max(t0, wp.float64(0.0)) + two * g.h
+    for _it in range(64):
+        best = F64_INF
+        bc = int(-1)
+        bt = wp.float64(0.0)
+        tcap = (R - ra - rmax) * wp.float64(0.5)
+        lo = A - wp.vec3d(R, R, R) - g.lower
+        hi = A + wp.vec3d(R, R, R) - g.lower
+        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        c = g.cell_balls[q]
+                        if c == i or c == j or active[c] == 0:
+                            continue
+                        C = centers[c]
+                        rc = radii[c]
+                        if wp.length(C - A) >= ra + rc + two * tcap:
+                            continue
+                        if wp.length(C - B) >= rb + rc + two * tcap:
+                            continue
+                        tri = make_trisector(A, ra, B, rb, C, rc)
+                        if tri.kind == TRI_NONE:
+                            continue
+                        # plane (p - A).v = 0 with p = o + t q1 + mu nh
+                        m0 = -wp.dot(tri.o - A, v)
+                        m1 = wp.dot(tri.q1, v)
+                        kq = wp.dot(tri.nh, v)
+                        roots = trisector_cut(tri, m0, m1, kq, one)
+                        rmin3 = wp.min(ra, wp.min(rb, rc))
+                        for s in range(2):
+                            tr = roots[2 * s]
+                            if tr == F64_INF:
+                                continue
+                            if not root_admissible(tri, tr, rmin3):
+                                continue
+                            p = trisector_point(tri, tr, roots[2 * s + 1])
+                            y = wp.dot(p - p0, w)
+                            if y <= wp.float64(1.0e-12) * (one + wp.abs(t0)):
+                                continue
+                            if y < best:
+                                best = y
+                                bc = c
+                                bt = tr
+        if bc >= 0:
+            need = ra + rmax + two * wp.max(bt, t0)
+            if need <= R * (one + wp.float64(1.0e-12)) or R >= r_all:
+                return wp.vec4d(wp.float64(bc), bt, wp.float64(0.0), best)
+            R = wp.min(wp.max(need * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
+        else:
+            if R >= r_all:
+                break
+            R = wp.min(R * two, r_all)
+    return wp.vec4d(wp.float64(-1.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+
+
+@wp.kernel
+def seed_edges(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    r_all: wp.float64,
+    nearest: wp.array(dtype=int),
+    gap: wp.array(dtype=wp.float64),
+    out_c: wp.array(dtype=int),
+    out_p: wp.array(dtype=wp.vec3d),
+    out_t: wp.array(dtype=wp.float64),
+):
+    """For ball i and its nearest ball j: an empty sphere tangent to i, j and a third ball c."""
+    i = wp.tid()
+    out_c[i] = -1
+    j = nearest[i]
+    if j < 0:
+        return
+    A = centers[i]
+    B = centers[j]
+    u = wp.normalize(B - A)
+    t0 = gap[i] * wp.float64(0.5)
+    p0 = A + (radii[i] + t0) * u
+    # a direction perpendicular to u
+    ax = wp.vec3d(wp.float64(1.0), wp.float64(0.0), wp.float64(0.0))
+    if wp.abs(u[0]) > wp.float64(0.6):
+        ax = wp.vec3d(wp.float64(0.0), wp.float64(1.0), wp.float64(0.0))
+    w1 = wp.normalize(wp.cross(u, ax))
+    w2 = wp.cross(u, w1)
+    for k in range(4):
+        w = w1
+        if k == 1:
+            w = -w1
+        elif k == 2:
+            w = w2
+        elif k == 3:
+            w = -w2
+        r = slide_face(g, centers, radii, active, rmax, r_all, i, j, p0, t0, w)
+        c = int(r[0])
+        if c >= 0:
+            tri = make_trisector(A, radii[i], B, radii[j], centers[c], radii[c])
+            v = wp.normalize(wp.cross(u, w))
+            m0 = -wp.dot(tri.o - A, v)
+            roots = trisector_cut(tri, m0, wp.dot(tri.q1, v), wp.dot(tri.nh, v), wp.float64(1.0))
+            # pick the root found by the slide (closest radius)
+            sel = 0
+            if wp.abs(roots[2] - r[1]) < wp.abs(roots[0] - r[1]):
+                sel = 1
+            out_c[i] = c
+            out_t[i] = roots[2 * sel]
+            out_p[i] = trisector_point(tri, roots[2 * sel], roots[2 * sel + 1])
+            return
+
+
+@wp.kernel
+def trace_from(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    r_all: wp.float64,
+    triples: wp.array(dtype=wp.vec3i),
+    excl: wp.array(dtype=int),
+    start_p: wp.array(dtype=wp.vec3d),
+    start_t: wp.array(dtype=wp.float64),
+    dir_in: wp.array(dtype=wp.float64),
+    out_e: wp.array(dtype=int),
+    out_p: wp.array(dtype=wp.vec3d),
+    out_t: wp.array(dtype=wp.float64),
+    out_flags: wp.array(dtype=int),
+):
+    """Trace the edge ``triples[i]`` from the tangent sphere (start_p, start_t) to the next vertex.
+
+    Direction: away from ball ``excl[i]`` (the fourth ball of the start vertex) when it is >= 0,
+    else ``dir_in[i]`` (+1 or -1 along the curve parameter).
+    out_flags bits: 1 degenerate (another ball tangent at the found point), 2 open trisector,
+    4 ellipse trisector, 8 no trisector.
+    """
+    i = wp.tid()
+    tr3 = triples[i]
+    a = tr3[0]
+    b = tr3[1]
+    c = tr3[2]
+    A = centers[a]
+    ra = radii[a]
+    tri = make_trisector(A, ra, centers[b], radii[b], centers[c], radii[c])
+    out_e[i] = -1
+    if tri.kind == TRI_NONE:
+        out_flags[i] = 8
+        return
+    p = start_p[i]
+    t0 = start_t[i]
+    mu0 = wp.dot(p - tri.o, tri.nh)
+    s0 = trisector_param(tri, t0, mu0)
+    d = excl[i]
+    dir = dir_in[i]
+    if d >= 0:
+        ud = wp.normalize(p - centers[d])
+        ua = wp.normalize(p - A)
+        tg = trisector_tangent(tri, t0, mu0)
+        if wp.dot(ud - ua, tg) >= wp.float64(0.0):
+            dir = wp.float64(1.0)
+        else:
+            dir = wp.float64(-1.0)
+    r0 = ra + rmax + wp.float64(2.0) * wp.max(t0, wp.float64(0.0)) + wp.float64(2.0) * g.h
+    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, dir, d, r0, r_all)
+    flags = int(2)
+    if tri.kind == TRI_ELLIPSE:
+        flags = 4
+    if dir < wp.float64(0.0):
+        flags = flags | 16
+    if res.e >= 0:
+        out_e[i] = res.e
+        out_t[i] = res.t
+        out_p[i] = trisector_point(tri, res.t, res.mu)
+        flags = flags | res.degenerate
+    out_flags[i] = flags
+
+
+@wp.func
+def sort4(q: wp.vec4i) -> wp.vec4i:
+    a = q[0]
+    b = q[1]
+    c = q[2]
+    d = q[3]
+    if a > b:
+        x = a
+        a = b
+        b = x
+    if c > d:
+        x = c
+        c = d
+        d = x
+    if a > c:
+        x = a
+        a = c
+        c = x
+    if b > d:
+        x = b
+        b = d
+        d = x
+    if b > c:
+        x = b
+        b = c
+        c = x
+    return wp.vec4i(a, b, c, d)
+
+
+@wp.kernel
+def canonicalize_vertices(
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    quads: wp.array(dtype=wp.vec4i),
+    p_in: wp.array(dtype=wp.vec3d),
+    t_in: wp.array(dtype=wp.float64),
+    quads_out: wp.array(dtype=wp.vec4i),
+    root_out: wp.array(dtype=int),
+    p_out: wp.array(dtype=wp.vec3d),
+    t_out: wp.array(dtype=wp.float64),
+):
+    """Sort each quadruple and recompute its tangent sphere from one canonical system, so that a
+    vertex found along different edges has bitwise-identical coordinates; root_out is 0 for the
+    root of smaller t (ties: smaller mu) of the canonical system, else 1."""
+    i = wp.tid()
+    q = sort4(quads[i])
+    quads_out[i] = q
+    p = p_in[i]
+    t = t_in[i]
+    root_out[i] = 0
+    p_out[i] = p
+    t_out[i] = t
+    for perm in range(4):
+        # the triple leaves out q[3 - perm]
+        ia = q[0]
+        ib = q[1]
+        ic = q[2]
+        ie = q[3]
+        if perm == 1:
+            ic = q[3]
+            ie = q[2]
+        elif perm == 2:
+            ib = q[2]
+            ic = q[3]
+            ie = q[1]
+        elif perm == 3:
+            ia = q[1]
+            ib = q[2]
+            ic = q[3]
+            ie = q[0]
+        A = centers[ia]
+        tri = make_trisector(A, radii[ia], centers[ib], radii[ib], centers[ic], radii[ic])
+        if tri.kind == TRI_NONE:
+            continue
+        roots = tangent_to_fourth(tri, A, radii[ia], centers[ie], radii[ie])
+        if roots[0] == F64_INF and roots[2] == F64_INF:
+            continue
+        # order the two roots canonically
+        t1 = roots[0]
+        m1 = roots[1]
+        t2 = roots[2]
+        m2 = roots[3]
+        if t2 < t1 or (t2 == t1 and m2 < m1):
+            t1 = roots[2]
+            m1 = roots[3]
+            t2 = roots[0]
+            m2 = roots[1]
+        p1 = trisector_point(tri, t1, m1)
+        d1 = wp.length(p1 - p) + wp.abs(t1 - t)
+        d2 = F64_INF
+        if t2 != F64_INF:
+            p2 = trisector_point(tri, t2, m2)
+            d2 = wp.length(p2 - p) + wp.abs(t2 - t)
+        if d1 <= d2:
+            p_out[i] = p1
+            t_out[i] = t1
+            root_out[i] = 0
+        else:
+            p_out[i] = trisector_point(tri, t2, m2)
+            t_out[i] = t2
+            root_out[i] = 1
+        return

@@ -1,0 +1,662 @@
+"""The Voronoi diagram of balls (additively weighted Voronoi diagram of 3D spheres).
+
+Distance from a point p to ball i is ``|p - c_i| - r_i``. A *vertex* is the centre of an empty
+sphere tangent to four balls (its signed radius is negative where balls overlap), an *edge* is an
+empty arc of the trisector conic of three balls, a *face* is a pair of neighbouring balls.
+
+Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
+``vdswarp/kernels/apollonius.py`` for the geometry):
+
+1. A uniform grid of the centres. Hidden balls (inside another ball; of identical balls the later
+   one) are marked and take no part: their cells are empty.
+2. Seeds, one per visible ball i, all in parallel: the ball j of smallest gap gives an empty sphere
+   tangent to i and j (on the segment between them); sliding it over the face (i, j) in a plane
+   through both centres meets a third ball c first (an empty sphere on edge (i, j, c)); sliding
+   that along the trisector meets a fourth ball: a vertex. Where the trisector is a closed ellipse
+   that meets no fourth ball, it is a closed vertex-less edge; where it is open and meets none in
+   either direction, an infinite vertex-less edge.
+3. Frontier-parallel edge tracing: every vertex has four edges (leave out one of its balls); each
+   untraced one is slid from the vertex, away from the left-out ball, to the first ball it touches
+   (the next vertex) or to infinity. Found vertices are canonicalised (sorted quadruple, root of one
+   canonical system), deduplicated, and their untraced edges form the next frontier, until none is
+   left. The edge from w back to v is marked traced when v -> w is traced.
+4. Every search is certified: candidates come from a grid query around c_a whose radius covers
+   every ball that can enter any sphere of the traced arc (|c_e - c_a| < r_a + r_e + 2 t_max); the
+   radius grows until it does. So no step scans all balls, except the proof that an open edge goes
+   to infinity, whose swept spheres are unbounded.
+
+Degenerate input (five or more balls tangent to one empty sphere, as on cubic or FCC lattices):
+tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
+reports each distinct empty sphere once, with all its generators (``vertex_generators``) and its
+four smallest generator indices in ``vertex_balls``; ``vertex_degree`` > 4 marks such a vertex.
+Spheres closer than ``1e-9 * (1 + |t|)`` in centre and radius are the same sphere.
+
+Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
+edge's triple, in a closed edge, and each seed pair. In degenerate input pairs that meet only in an
+edge or a vertex of zero area (the diagonal pairs of a cubic lattice) are neighbours too.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from . import _warp
+from .io import validate_balls
+
+_warp.init()
+from .kernels import apollonius as K  # noqa: E402
+
+__all__ = ["Diagram", "build"]
+
+
+# ----------------------------------------------------------------------------------------------
+# grid
+
+
+@dataclass
+class _Grid:
+    struct: object
+    arrays: tuple
+    h: float
+    r_all: float
+
+
+def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
+    n = len(centers)
+    lo = centers.min(axis=0)
+    hi = centers.max(axis=0)
+    ext = np.maximum(hi - lo, 1e-9 * (1.0 + np.abs(hi).max()))
+    vol = float(np.prod(ext))
+    h = (vol * 4.0 / max(n, 1)) ** (1.0 / 3.0)
+    h = max(h, float(ext.max()) / 256.0, 1e-300)
+    dims = np.minimum(np.floor(ext / h).astype(np.int64) + 1, 1024)
+    while int(np.prod(dims)) > 8 * n + 64:
+        h *= 1.25
+        dims = np.minimum(np.floor(ext / h).astype(np.int64) + 1, 1024)
+    ijk = np.clip(np.floor((centers - lo) / h).astype(np.int64), 0, dims - 1)
+    cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
+    order = np.argsort(cell, kind="stable")
+    counts = np.bincount(cell, minlength=int(np.prod(dims)))
+    start = np.zeros(len(counts) + 1, dtype=np.int32)
+    np.cumsum(counts, out=start[1:])
+    g = K.BallGrid()
+    g.lower = wp.vec3d(*lo)
+    g.h = float(h)
+    g.nx, g.ny, g.nz = (int(d) for d in dims)
+    a_start = wp.array(start, dtype=int, device=device)
+    a_balls = wp.array(order.astype(np.int32), dtype=int, device=device)
+    g.cell_start = a_start
+    g.cell_balls = a_balls
+    r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max()) + 2.0 * h
+    return _Grid(g, (a_start, a_balls), float(h), r_all)
+
+
+# ----------------------------------------------------------------------------------------------
+# the diagram
+
+
+@dataclass
+class Diagram:
+    """The Voronoi diagram of balls. Indices refer to the caller's input order.
+
+    Attributes:
+        centers: ball centres [length], shape (n, 3), float64.
+        radii: ball radii [length], shape (n,).
+        hidden_by: for a hidden ball (empty cell) the index of a ball containing it, else -1; (n,).
+        vertex_balls: generator quadruples, ascending per row, shape (V, 4), int64. A quadruple
+            with two empty tangent spheres appears twice.
+        vertex_centers: empty-sphere centres [length], shape (V, 3).
+        vertex_radii: signed empty-sphere radii [length], shape (V,) (negative: balls overlap).
+        vertex_degree: number of balls tangent to the empty sphere, shape (V,) (4 unless degenerate).
+        vertex_gen_offsets, vertex_gen_indices: CSR list of all generators of each vertex.
+        edge_balls: generator triples of the edges, ascending per row, shape (E, 3).
+        edge_vertices: end vertices of each edge, shape (E, 2); -1 marks an unbounded end. An edge
+            whose both ends are -1 is an infinite edge with no vertex; a closed loop through one
+            vertex has both ends equal.
+        edge_dirs: +1/-1: the edge runs from ``edge_vertices[:, 0]`` in this direction of the
+            trisector parameter of ``edge_balls`` (mu, or the ellipse angle), shape (E,).
+        closed_edges: triples whose whole trisector ellipse is an edge with no vertex, (C, 3).
+        neighbor_offsets, neighbor_indices: CSR neighbour lists (``neighbors(i)``), sorted.
+        seconds: wall time of the build [s].
+    """
+
+    centers: np.ndarray
+    radii: np.ndarray
+    hidden_by: np.ndarray
+    vertex_balls: np.ndarray
+    vertex_centers: np.ndarray
+    vertex_radii: np.ndarray
+    vertex_degree: np.ndarray
+    vertex_gen_offsets: np.ndarray
+    vertex_gen_indices: np.ndarray
+    edge_balls: np.ndarray
+    edge_vertices: np.ndarray
+    edge_dirs: np.ndarray
+    closed_edges: np.ndarray
+    neighbor_offsets: np.ndarray
+    neighbor_indices: np.ndarray
+    seconds: float = 0.0
+    device: str = "cpu"
+    stats: dict = field(default_factory=dict)
+
+    # -- queries ------------------------------------------------------------------------------
+    @property
+    def num_balls(self) -> int:
+        return len(self.radii)
+
+    @property
+    def hidden(self) -> np.ndarray:
+        """Boolean mask of hidden balls (empty cells), shape (n,)."""
+        return self.hidden_by >= 0
+
+    @property
+    def faces(self) -> np.ndarray:
+        """Neighbour pairs (i < j), shape (F, 2), sorted."""
+        n = self.num_balls
+        i = np.repeat(np.arange(n), np.diff(self.neighbor_offsets))
+        j = self.neighbor_indices
+        m = i < j
+        return np.column_stack([i[m], j[m]])
+
+    def neighbors(self, i: int) -> np.ndarray:
+        """Indices of the neighbours of ball ``i``, ascending (O(degree))."""
+        return self.neighbor_indices[self.neighbor_offsets[i] : self.neighbor_offsets[i + 1]]
+
+    def vertex_generators(self, v: int) -> np.ndarray:
+        """All balls tangent to the empty sphere of vertex ``v``."""
+        return self.vertex_gen_indices[self.vertex_gen_offsets[v] : self.vertex_gen_offsets[v + 1]]
+
+    @property
+    def vertexless_balls(self) -> np.ndarray:
+        """Visible balls whose cell has no vertex (Voronota drops these), ascending."""
+        has = np.zeros(self.num_balls, dtype=bool)
+        has[self.vertex_gen_indices] = True
+        return np.nonzero(~has & (self.hidden_by < 0))[0]
+
+    def summary(self) -> str:
+        return (
+            f"balls {self.num_balls}, vertices {len(self.vertex_radii)}, edges {len(self.edge_balls)}"
+            f" (+{len(self.closed_edges)} closed), faces {len(self.faces)}, hidden {int(self.hidden.sum())},"
+            f" {self.seconds:.3f} s"
+        )
+
+    # -- edge geometry ------------------------------------------------------------------------
+    def edge_points_at_radius(self, radius: float, edges=None) -> tuple[np.ndarray, np.ndarray]:
+        """Points of edges where the empty sphere has signed radius ``radius``.
+
+        Args:
+            radius: wanted empty-sphere radius [length].
+            edges: edge indices to look at (default: all edges).
+
+        Returns:
+            (edge_index, points): shape (P,) and (P, 3); an edge can give 0, 1 or 2 points.
+        """
+        return _edge_points_at_radius(self, float(radius), edges)
+
+    def edge_bezier(self, edges=None, *, max_radius: float | None = None, pieces: int = 4):
+        """Rational quadratic Bézier arcs of edges.
+
+        Each edge is split into ``pieces`` arcs in its curve parameter; an unbounded end is cut
+        where the empty sphere reaches ``max_radius`` (default: the diagonal of the balls' box).
+
+        Returns:
+            (edge_index (S,), P0 (S, 3), P1 (S, 3), P2 (S, 3), weight (S,)).
+        """
+        return _edge_bezier(self, edges, max_radius, pieces)
+
+    def update(self, new_centers, *, new_radii=None) -> Diagram:
+        """Diagram of the moved balls, repaired from this one (for small motions)."""
+        return _update(self, new_centers, new_radii)
+
+
+# ----------------------------------------------------------------------------------------------
+# build
+
+
+def _pairs_to_csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if len(pairs) == 0:
+        return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    p = np.concatenate([pairs, pairs[:, ::-1]])
+    p = p[p[:, 0] != p[:, 1]]
+    key = p[:, 0].astype(np.int64) * n + p[:, 1]
+    key = np.unique(key)
+    i = key // n
+    j = key % n
+    off = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(i, minlength=n), out=off[1:])
+    return off, j.astype(np.int64)
+
+
+_COMB2 = np.array([(a, b) for a in range(4) for b in range(a + 1, 4)])
+
+
+class _VertexTable:
+    """Growing table of canonical vertices, deduplicated by (quadruple, root)."""
+
+    def __init__(self, n: int):
+        self.n = max(n, 1)
+        self.keys_hi = np.zeros(0, dtype=np.int64)
+        self.keys_lo = np.zeros(0, dtype=np.int64)
+        self.quads = np.zeros((0, 4), dtype=np.int64)
+        self.p = np.zeros((0, 3))
+        self.t = np.zeros(0)
+        self.degenerate = np.zeros(0, dtype=bool)
+        self.queued = np.zeros((0, 4), dtype=bool)
+        # sorted index for lookups
+        self._order = np.zeros(0, dtype=np.int64)
+
+    def _key(self, q, root):
+        n = self.n
+        hi = q[:, 0] * n + q[:, 1]
+        lo = (q[:, 2] * n + q[:, 3]) * 2 + root
+        return hi, lo
+
+    def lookup_or_add(self, q, root, p, t, degenerate):
+        """Ids of the given canonical vertices, adding new ones. Returns (ids, is_new_mask)."""
+        m = len(q)
+        if m == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
+        hi, lo = self._key(q, root)
+        # dedup within the batch
+        order = np.lexsort((lo, hi))
+        hs, ls = hi[order], lo[order]
+        first = np.ones(m, dtype=bool)
+        first[1:] = (hs[1:] != hs[:-1]) | (ls[1:] != ls[:-1])
+        grp = np.cumsum(first) - 1
+        uniq_rows = order[first]
+        ids_u = np.full(len(uniq_rows), -1, dtype=np.int64)
+        # look up in the table
+        if len(self.keys_hi):
+            th = self.keys_hi[self._order]
+            tl = self.keys_lo[self._order]
+            uh, ul = hi[uniq_rows], lo[uniq_rows]
+            pos = np.searchsorted(th, uh, side="left")
+            end = np.searchsorted(th, uh, side="right")
+            # resolve lo within runs of equal hi (runs are short)
+            for _ in range(8):
+                active = pos < end
+                if not active.any():
+                    break
+                hit = active & (tl[np.minimum(pos, len(tl) - 1)] == ul)
+                ids_u[hit] = self._order[pos[hit]]
+                pos = np.where(hit | ~active, end, pos + 1)
+            left = (pos < end) & (ids_u < 0)
+            for r in np.nonzero(left)[0]:  # very long runs only
+                seg = np.arange(pos[r], end[r])
+                w = seg[tl[seg] == ul[r]]
+                if len(w):
+                    ids_u[r] = self._order[w[0]]
+        new_u = ids_u < 0
+        nnew = int(new_u.sum())
+        base = len(self.t)
+        ids_u[new_u] = base + np.arange(nnew)
+        rows = uniq_rows[new_u]
+        if nnew:
+            self.keys_hi = np.concatenate([self.keys_hi, hi[rows]])
+            self.keys_lo = np.concatenate([self.keys_lo, lo[rows]])
+            self.quads = np.concatenate([self.quads, q[rows]])
+            self.p = np.concatenate([self.p, p[rows]])
+            self.t = np.concatenate([self.t, t[rows]])
+            self.degenerate = np.concatenate([self.degenerate, degenerate[rows]])
+            self.queued = np.concatenate([self.queued, np.zeros((nnew, 4), dtype=bool)])
+            self._order = np.lexsort((self.keys_lo, self.keys_hi))
+        else:
+            # degenerate flags may be learned later
+            pass
+        ids = ids_u[grp[np.argsort(order)]]
+        is_new = np.zeros(m, dtype=bool)
+        is_new[uniq_rows[new_u]] = True
+        dg = np.zeros(len(self.t), dtype=bool)
+        np.logical_or.at(dg, ids, degenerate)
+        self.degenerate |= dg
+        return ids, is_new
+
+
+def _launch(kernel, dim, inputs, device):
+    wp.launch(kernel, dim=dim, inputs=inputs, device=device)
+
+
+class _Builder:
+    def __init__(self, centers, radii, device, active=None):
+        self.c = centers
+        self.r = radii
+        self.n = len(radii)
+        self.device = device
+        self.grid = _make_grid(centers, radii, device)
+        self.wc = wp.array(centers, dtype=wp.vec3d, device=device)
+        self.wr = wp.array(radii, dtype=wp.float64, device=device)
+        self.rmax = float(radii.max())
+        self.timing = {}
+        if active is None:
+            hidden_by = wp.zeros(self.n, dtype=int, device=device)
+            _launch(K.mark_hidden, self.n, [self.grid.struct, self.wc, self.wr, self.rmax, hidden_by], device)
+            self.hidden_by = hidden_by.numpy().astype(np.int64)
+        else:
+            self.hidden_by = active
+        self.wactive = wp.array((self.hidden_by < 0).astype(np.int32), dtype=int, device=device)
+
+    def common(self):
+        return [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax, self.grid.r_all]
+
+    def trace(self, triples, excl, p, t, dirs):
+        m = len(triples)
+        d = self.device
+        out_e = wp.zeros(m, dtype=int, device=d)
+        out_p = wp.zeros(m, dtype=wp.vec3d, device=d)
+        out_t = wp.zeros(m, dtype=wp.float64, device=d)
+        out_f = wp.zeros(m, dtype=int, device=d)
+        if m:
+            _launch(
+                K.trace_from,
+                m,
+                self.common()
+                + [
+                    wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d),
+                    wp.array(excl.astype(np.int32), dtype=int, device=d),
+                    wp.array(p, dtype=wp.vec3d, device=d),
+                    wp.array(t, dtype=wp.float64, device=d),
+                    wp.array(dirs, dtype=wp.float64, device=d),
+                    out_e,
+                    out_p,
+                    out_t,
+                    out_f,
+                ],
+                d,
+            )
+        return out_e.numpy().astype(np.int64), out_p.numpy(), out_t.numpy(), out_f.numpy()
+
+    def canonical(self, quads, p, t):
+        m = len(quads)
+        d = self.device
+        qo = wp.zeros(m, dtype=wp.vec4i, device=d)
+        ro = wp.zeros(m, dtype=int, device=d)
+        po = wp.zeros(m, dtype=wp.vec3d, device=d)
+        to = wp.zeros(m, dtype=wp.float64, device=d)
+        if m:
+            _launch(
+                K.canonicalize_vertices,
+                m,
+                [
+                    self.wc,
+                    self.wr,
+                    wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
+                    wp.array(p, dtype=wp.vec3d, device=d),
+                    wp.array(t, dtype=wp.float64, device=d),
+                    qo,
+                    ro,
+                    po,
+                    to,
+                ],
+                d,
+            )
+        return qo.numpy().astype(np.int64), ro.numpy().astype(np.int64), po.numpy(), to.numpy()
+
+    # -- seeds ---------------------------------------------------------------------------------
+    def seeds(self):
+        d = self.device
+        n = self.n
+        nearest = wp.zeros(n, dtype=int, device=d)
+        gap = wp.zeros(n, dtype=wp.float64, device=d)
+        _launch(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, nearest, gap], d)
+        out_c = wp.zeros(n, dtype=int, device=d)
+        out_p = wp.zeros(n, dtype=wp.vec3d, device=d)
+        out_t = wp.zeros(n, dtype=wp.float64, device=d)
+        _launch(K.seed_edges, n, self.common() + [nearest, gap, out_c, out_p, out_t], d)
+        nb = nearest.numpy().astype(np.int64)
+        cc = out_c.numpy().astype(np.int64)
+        ok = cc >= 0
+        i = np.nonzero(ok)[0]
+        triples = np.column_stack([i, nb[i], cc[i]])
+        p = out_p.numpy()[i]
+        t = out_t.numpy()[i]
+        seed_pairs = np.column_stack([np.nonzero(nb >= 0)[0], nb[nb >= 0]])
+        return seed_pairs, triples, p, t
+
+
+def build(centers, radii, *, device: str | None = "cpu") -> Diagram:
+    """Build the Voronoi diagram of balls.
+
+    Args:
+        centers: ball centres [length], shape (n, 3).
+        radii: ball radii [length], shape (n,), >= 0.
+        device: Warp device for the kernels ("cpu" by default; "cuda:0" when available).
+
+    Returns:
+        The :class:`Diagram`.
+    """
+    c, r = validate_balls(centers, radii)
+    device = _warp.resolve_device(device)
+    t_start = time.perf_counter()
+    n = len(r)
+    if n == 0:
+        return _finish_empty(c, r, t_start, device)
+    b = _Builder(c, r, device)
+    seed_pairs, triples, p, t = b.seeds()
+    return _trace_all(b, seed_pairs, triples, p, t, None, t_start)
+
+
+def _finish_empty(c, r, t_start, device):
+    n = len(r)
+    z4 = np.zeros((0, 4), dtype=np.int64)
+    z3 = np.zeros((0, 3), dtype=np.int64)
+    return Diagram(
+        centers=c,
+        radii=r,
+        hidden_by=np.full(n, -1, dtype=np.int64),
+        vertex_balls=z4,
+        vertex_centers=np.zeros((0, 3)),
+        vertex_radii=np.zeros(0),
+        vertex_degree=np.zeros(0, dtype=np.int64),
+        vertex_gen_offsets=np.zeros(1, dtype=np.int64),
+        vertex_gen_indices=np.zeros(0, dtype=np.int64),
+        edge_balls=z3,
+        edge_vertices=np.zeros((0, 2), dtype=np.int64),
+        edge_dirs=np.zeros(0),
+        closed_edges=z3,
+        neighbor_offsets=np.zeros(n + 1, dtype=np.int64),
+        neighbor_indices=np.zeros(0, dtype=np.int64),
+        seconds=time.perf_counter() - t_start,
+        device=device,
+    )
+
+
+def _trace_all(b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start) -> Diagram:
+    """Seed vertices (from seed edge points and/or prior vertices), then trace all edges."""
+    n = b.n
+    table = _VertexTable(n)
+    edge_rec = []  # (triple a,b,c as traced, v, w, dir)
+    closed = []
+    open_free = []
+    rounds = 0
+    # --- seed edge points -> vertices
+    if len(seed_triples):
+        m = len(seed_triples)
+        e, p, t, f = b.trace(seed_triples, -np.ones(m, np.int64), seed_p, seed_t, np.ones(m))
+        miss = e < 0
+        # open trisectors that met nothing: try the other direction
+        again = np.nonzero(miss & ((f & 2) != 0))[0]
+        if len(again):
+            e2, p2, t2, f2 = b.trace(
+                seed_triples[again], -np.ones(len(again), np.int64), seed_p[again], seed_t[again],
+                -np.ones(len(again)),
+            )
+            e[again], p[again], t[again], f[again] = e2, p2, t2, f2
+            open_free.append(seed_triples[again[e2 < 0]])
+        closed.append(seed_triples[miss & ((f & 4) != 0) & (e < 0)])
+        hit = e >= 0
+        q = np.column_stack([seed_triples[hit], e[hit]])
+        qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
+        table.lookup_or_add(qc, root, pc, tc, (f[hit] & 1) != 0)
+    if prior is not None:
+        qc, root, pc, tc = b.canonical(*prior)
+        table.lookup_or_add(qc, root, pc, tc, np.zeros(len(qc), dtype=bool))
+    # --- frontier rounds
+    while True:
+        vq, slot = np.nonzero(~table.queued)
+        if len(vq) == 0:
+            break
+        rounds += 1
+        table.queued[vq, slot] = True
+        quads = table.quads[vq]
+        keep = np.ones((len(vq), 4), dtype=bool)
+        keep[np.arange(len(vq)), slot] = False
+        triples = quads[keep].reshape(-1, 3)
+        excl = quads[np.arange(len(vq)), slot]
+        e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)))
+        hit = e >= 0
+        q = np.column_stack([triples[hit], e[hit]])
+        qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
+        ids, _ = table.lookup_or_add(qc, root, pc, tc, (f[hit] & 1) != 0)
+        # the arc is also the edge of w that leaves out e: mark it traced
+        eslot = np.argmax(qc == e[hit][:, None], axis=1)
+        table.queued[ids, eslot] = True
+        w = np.full(len(vq), -1, dtype=np.int64)
+        w[hit] = ids
+        edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
+    b.rounds = rounds
+    return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start)
+
+
+def _merge_degenerate(table: _VertexTable, n: int):
+    """Group vertices that are the same empty sphere; returns (group id per vertex, groups)."""
+    V = len(table.t)
+    gid = np.arange(V)
+    cand = np.nonzero(table.degenerate)[0]
+    if len(cand) == 0:
+        return gid
+    # include every vertex sharing a (rounded) sphere with a degenerate one
+    scale = 1.0 + np.abs(table.t) + np.abs(table.p).max(axis=1)
+    tol = 1e-9 * scale
+    key = np.round(np.column_stack([table.p, table.t]) / (tol[:, None] * 4.0 + 1e-300)).astype(np.int64)
+    # group by exact rounded key, then union neighbouring keys (rounding boundaries)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    order = np.argsort(inv, kind="stable")
+    gid = np.empty(V, dtype=np.int64)
+    first = np.ones(V, dtype=bool)
+    first[1:] = inv[order][1:] != inv[order][:-1]
+    rep = order[first]
+    grp = np.cumsum(first) - 1
+    gid[order] = rep[grp]
+    return gid
+
+
+def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Diagram:
+    n = b.n
+    gid = _merge_degenerate(table, n)
+    reps, vid = np.unique(gid, return_inverse=True)
+    V = len(reps)
+    # generators of each merged vertex
+    gv = np.repeat(vid, 4)
+    gb = table.quads.ravel()
+    key = np.unique(gv * max(n, 1) + gb)
+    gv_u = key // max(n, 1)
+    gb_u = key % max(n, 1)
+    deg = np.bincount(gv_u, minlength=V)
+    goff = np.zeros(V + 1, dtype=np.int64)
+    np.cumsum(deg, out=goff[1:])
+    first4 = np.array([gb_u[goff[v] : goff[v] + 4] for v in range(V)]) if V and deg.max() > 4 else None
+    if first4 is None:
+        vb = gb_u.reshape(V, 4) if V else np.zeros((0, 4), dtype=np.int64)
+    else:
+        vb = first4
+    vp = table.p[reps]
+    vt = table.t[reps]
+    # vertex order: by quadruple then radius (Voronota's layout)
+    order = np.lexsort((vt, vb[:, 3], vb[:, 2], vb[:, 1], vb[:, 0])) if V else np.zeros(0, dtype=np.int64)
+    newid = np.empty(V, dtype=np.int64)
+    newid[order] = np.arange(V)
+    vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
+    # regroup generator CSR in the new order
+    gvn = newid[gv_u]
+    o2 = np.lexsort((gb_u, gvn))
+    gb_s = gb_u[o2]
+    goff = np.zeros(V + 1, dtype=np.int64)
+    np.cumsum(deg, out=goff[1:])
+    # edges
+    if edge_rec:
+        er = np.concatenate(edge_rec)
+        # the direction is along the parameter of the trisector of the *sorted* triple, which
+        # is the orientation the kernels use for the traced (sorted) triple as well
+        tri = er[:, :3]
+        v0 = newid[vid[er[:, 3]]]
+        w = er[:, 4]
+        dr = er[:, 5]
+        v1 = np.where(w >= 0, newid[vid[np.maximum(w, 0)]], -1)
+        nondeg = ~((v0 == v1) & (w >= 0) & (table.degenerate[er[:, 3]]))
+        sw = (v1 >= 0) & (v1 < v0)
+        lo = np.where(sw, v1, v0)
+        hi = np.where(sw, v0, v1)
+        dr = np.where(sw, -dr, dr)
+        ek = np.column_stack([tri, lo, hi, dr])[nondeg]
+        if len(ek):
+            _, ui = np.unique(ek[:, :5], axis=0, return_index=True)
+            ek = ek[np.sort(ui)]
+            ek = ek[np.lexsort((ek[:, 4], ek[:, 3], ek[:, 2], ek[:, 1], ek[:, 0]))]
+        else:
+            ek = np.zeros((0, 6), dtype=np.int64)
+        edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
+    else:
+        edge_balls = np.zeros((0, 3), dtype=np.int64)
+        edge_vertices = np.zeros((0, 2), dtype=np.int64)
+        edge_dirs = np.zeros(0)
+    of = [x for x in open_free if len(x)]
+    if of:
+        ofe = np.unique(np.sort(np.concatenate(of), axis=1), axis=0)
+        edge_balls = np.concatenate([edge_balls, ofe])
+        edge_vertices = np.concatenate([edge_vertices, -np.ones((len(ofe), 2), dtype=np.int64)])
+        edge_dirs = np.concatenate([edge_dirs, np.ones(len(ofe))])
+    cl = [x for x in closed if len(x)]
+    closed_edges = (
+        np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else np.zeros((0, 3), dtype=np.int64)
+    )
+    # neighbours
+    pairs = [seed_pairs.reshape(-1, 2)]
+    if V:
+        # all pairs of each vertex's generator set
+        cnt = deg
+        vv = np.repeat(np.arange(V), cnt)
+        for a in range(int(cnt.max())):
+            for c2 in range(a + 1, int(cnt.max())):
+                m = cnt > c2
+                pairs.append(np.column_stack([gb_s[goff[:-1][m] + a], gb_s[goff[:-1][m] + c2]]))
+        del vv
+    for arr in (edge_balls, closed_edges):
+        if len(arr):
+            pairs += [arr[:, [0, 1]], arr[:, [0, 2]], arr[:, [1, 2]]]
+    allp = np.concatenate(pairs).astype(np.int64) if pairs else np.zeros((0, 2), dtype=np.int64)
+    noff, nidx = _pairs_to_csr(n, allp)
+    d = Diagram(
+        centers=b.c,
+        radii=b.r,
+        hidden_by=b.hidden_by,
+        vertex_balls=vb.astype(np.int64),
+        vertex_centers=vp,
+        vertex_radii=vt,
+        vertex_degree=deg.astype(np.int64),
+        vertex_gen_offsets=goff,
+        vertex_gen_indices=gb_s.astype(np.int64),
+        edge_balls=edge_balls.astype(np.int64),
+        edge_vertices=edge_vertices.astype(np.int64),
+        edge_dirs=edge_dirs,
+        closed_edges=closed_edges.astype(np.int64),
+        neighbor_offsets=noff,
+        neighbor_indices=nidx,
+        seconds=time.perf_counter() - t_start,
+        device=b.device,
+    )
+    d.stats = {"rounds": getattr(b, "rounds", 0)}
+    d._builder_hidden = b.hidden_by
+    return d
+
+
+# the remaining helpers (edge geometry, update) live in _voronoi_geom to keep this module short
+from ._voronoi_geom import (  # noqa: E402
+    _edge_bezier,
+    _edge_points_at_radius,
+    _update,
+)
