@@ -497,6 +497,8 @@ class SPHModel:
 
 
 def _check_balls(x, v, r, m):
+    if len(x) == 0:
+        return
     for name, a in (("positions", x), ("velocities", v), ("radii", r), ("masses", m)):
         bad = ~np.isfinite(a).reshape(len(a), -1).all(axis=1)
         if bad.any():
@@ -830,7 +832,8 @@ class Emitter:
         seed: random seed.
 
     Balls emitted in one step are staggered along the direction by ``speed`` times their sub-step
-    age, so they do not start overlapping when ``speed / rate > 2 r_max``.
+    age. Keep the jet no denser than the fluid, ``rate <= speed * pi * nozzle_radius^2 / (2 r)^3``:
+    a jet packed above rest density bursts apart under its own pressure and splashes.
     """
 
     position: Sequence[float]
