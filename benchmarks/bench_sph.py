@@ -100,7 +100,9 @@ def bench_warp_example(n_target: int, device: str, steps: int, warmup: int):
         e.v = wp.zeros(e.n, dtype=wp.vec3)
         e.rho = wp.zeros(e.n, dtype=float)
         e.a = wp.zeros(e.n, dtype=wp.vec3)
-        wp.launch(ex.initialize_particles, dim=e.n, inputs=[e.x, e.smoothing_length, e.width, e.height, e.length])
+        wp.launch(
+            ex.initialize_particles, dim=e.n, inputs=[e.x, e.smoothing_length, e.width, e.height, e.length]
+        )
         grid_size = int(e.height / (4.0 * e.smoothing_length))
         e.grid = wp.HashGrid(grid_size, grid_size, grid_size)
         e.renderer = None
@@ -135,8 +137,11 @@ def main(argv=None) -> int:
     warmup = args.warmup if args.warmup is not None else (2 if cpu else 20)
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     dev_name = wp.get_device(device).name
-    print(f"device: {device} ({dev_name}), warp {wp.__version__}, {steps} timed substeps after {warmup}, "
-          f"vdswarp kappa = {args.kappa:.2f} (h/spacing {args.kappa / 2:.2f}), mesh {'off' if args.no_mesh else 'on'}")
+    print(
+        f"device: {device} ({dev_name}), warp {wp.__version__}, {steps} timed substeps after {warmup}, "
+        f"vdswarp kappa = {args.kappa:.2f} (h/spacing {args.kappa / 2:.2f}), "
+        f"mesh {'off' if args.no_mesh else 'on'}"
+    )
     rows = []
     for n in sizes:
         nv, tv = bench_vdswarp(n, device, steps, warmup, args.kappa, not args.no_mesh)
@@ -145,16 +150,25 @@ def main(argv=None) -> int:
         else:
             nw, tw = bench_warp_example(n, device, steps, warmup)
         rows.append((n, nv, tv, nw, tw))
-        print(f"  N~{n}: vdswarp {nv} balls {tv * 1e3:.3f} ms/substep; warp example {nw} {tw * 1e3:.3f} ms/substep",
-              file=sys.stderr, flush=True)
-    hdr = ("| target N | vdswarp N | vdswarp ms/substep | vdswarp M particle-steps/s | "
-           "warp example N | example ms/substep | example M particle-steps/s | vdswarp / example throughput |")
+        print(
+            f"  N~{n}: vdswarp {nv} balls {tv * 1e3:.3f} ms/substep; "
+            f"warp example {nw} {tw * 1e3:.3f} ms/substep",
+            file=sys.stderr,
+            flush=True,
+        )
+    hdr = (
+        "| target N | vdswarp N | vdswarp ms/substep | vdswarp M particle-steps/s | "
+        "warp example N | example ms/substep | example M particle-steps/s | vdswarp / example throughput |"
+    )
     print(hdr)
     print("|" + "---|" * 8)
     for n, nv, tv, nw, tw in rows:
         mv = nv / tv / 1e6
         mw = nw / tw / 1e6 if nw else math.nan
-        print(f"| {n:,} | {nv:,} | {tv * 1e3:.3f} | {mv:.2f} | {nw:,} | {tw * 1e3:.3f} | {mw:.2f} | {mv / mw:.2f} |")
+        print(
+            f"| {n:,} | {nv:,} | {tv * 1e3:.3f} | {mv:.2f} | {nw:,} | {tw * 1e3:.3f} | {mw:.2f} "
+            f"| {mv / mw:.2f} |"
+        )
     return 0
 
 

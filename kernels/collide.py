@@ -71,7 +71,7 @@ def reflect_velocity(v: wp.vec3, n: wp.vec3, restitution: float, friction: float
     v_n = n * vn
     v_t = v - v_n
     vt = wp.length(v_t)
-    s = float(1.0)
+    s = float(1.0)  # noqa: UP018 (a dynamic Warp variable)
     if vt > 0.0:
         s = wp.max(0.0, 1.0 - friction * (1.0 + restitution) * (-vn) / vt)
     return v_t * s - v_n * restitution
@@ -89,8 +89,9 @@ def collide_plane(x: wp.vec3, v: wp.vec3, r: float, plane: wp.vec4, restitution:
 
 
 @wp.func
-def collide_box(x: wp.vec3, v: wp.vec3, r: float, lo: wp.vec3, hi: wp.vec3, restitution: float,
-                friction: float):
+def collide_box(
+    x: wp.vec3, v: wp.vec3, r: float, lo: wp.vec3, hi: wp.vec3, restitution: float, friction: float
+):
     """Keep a ball inside the axis-aligned box ``[lo, hi]`` [m]."""
     for k in range(3):
         n = wp.vec3(0.0)
@@ -179,7 +180,9 @@ def collide_mesh(x: wp.vec3, v: wp.vec3, x_prev: wp.vec3, r: float, b: Boundarie
                 n = -n  # centre inside the solid: push out through the nearest face
             if mode == MESH_INSIDE and q.sign > 0.0:
                 n = -n  # centre outside the container: push back in
-            push = (mode == MESH_TWO_SIDED and dist < r) or (mode == MESH_OUTSIDE and (q.sign < 0.0 or dist < r))
+            push = (mode == MESH_TWO_SIDED and dist < r) or (
+                mode == MESH_OUTSIDE and (q.sign < 0.0 or dist < r)
+            )
             push = push or (mode == MESH_INSIDE and (q.sign > 0.0 or dist < r))
             if push:
                 x = p + n * r

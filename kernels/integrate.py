@@ -30,8 +30,15 @@ def clamp_length(a: wp.vec3, limit: float) -> wp.vec3:
 
 
 @wp.func
-def integrate_particle(x: wp.vec3, v: wp.vec3, a_sph: wp.vec3, gravity: wp.vec3, dt: float,
-                       accel_limit: float, speed_limit: float):
+def integrate_particle(
+    x: wp.vec3,
+    v: wp.vec3,
+    a_sph: wp.vec3,
+    gravity: wp.vec3,
+    dt: float,
+    accel_limit: float,
+    speed_limit: float,
+):
     """One semi-implicit Euler step of a single ball; returns ``(x', v')``."""
     a = clamp_length(a_sph, accel_limit) + gravity
     v1 = clamp_length(v + a * dt, speed_limit)

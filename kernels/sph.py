@@ -95,15 +95,22 @@ def pair_support(ri: float, rj: float, kappa: float) -> float:
 
 
 @wp.func
-def pressure_eos(rho: float, rest_density: float, eos: int, stiffness: float, tait_b: float,
-                 tait_gamma: float, clamp_negative: int) -> float:
+def pressure_eos(
+    rho: float,
+    rest_density: float,
+    eos: int,
+    stiffness: float,
+    tait_b: float,
+    tait_gamma: float,
+    clamp_negative: int,
+) -> float:
     """Pressure [Pa] from density [kg/m^3].
 
     ``eos == EOS_LINEAR``: Fluids v.2, ``p = stiffness (rho - rho0)`` (stiffness [m^2/s^2]).
     ``eos == EOS_TAIT``: ``p = B ((rho / rho0)^gamma - 1)`` with ``B = rho0 c^2 / gamma`` [Pa].
     With ``clamp_negative`` the pressure is clamped at 0 (no tensile forces at the free surface).
     """
-    p = float(0.0)
+    p = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     if eos == EOS_TAIT:
         p = tait_b * (wp.pow(rho / rest_density, tait_gamma) - 1.0)
     else:
@@ -137,7 +144,7 @@ def compute_density(
         return
     xi = x[i]
     ri = radius[i]
-    s = float(0.0)
+    s = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for j in wp.hash_grid_query(grid, xi, query_radius):
         d = xi - x[j]
         h = pair_support(ri, radius[j], kappa)
@@ -162,8 +169,18 @@ def compute_pressure(
 
 
 @wp.func
-def pair_force(xij: wp.vec3, vij: wp.vec3, mi: float, mj: float, rhoi: float, rhoj: float,
-               pi: float, pj: float, h: float, viscosity: float) -> wp.vec3:
+def pair_force(
+    xij: wp.vec3,
+    vij: wp.vec3,
+    mi: float,
+    mj: float,
+    rhoi: float,
+    rhoj: float,
+    pi: float,
+    pj: float,
+    h: float,
+    viscosity: float,
+) -> wp.vec3:
     """Force on ``i`` from ``j`` [N]; ``xij = x_i - x_j`` [m], ``vij = v_i - v_j`` [m/s].
 
     Antisymmetric: swapping ``i`` and ``j`` (and negating ``xij``, ``vij``) negates the result.
@@ -239,7 +256,7 @@ def compute_density_pressure(
         return
     xi = x[i]
     ri = radius[i]
-    s = float(0.0)
+    s = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for j in wp.hash_grid_query(grid, xi, query_radius):
         d = xi - x[j]
         h = pair_support(ri, radius[j], kappa)

@@ -32,8 +32,9 @@ from vdswarp.sph import WATER, SPHModel, SPHSolver, lattice_block
 G = 9.81
 
 
-def build(*, a: float = 0.1, resolution: int = 10, depth_layers: int = 4, seed: int = 0,
-          device: str | None = None):
+def build(
+    *, a: float = 0.1, resolution: int = 10, depth_layers: int = 4, seed: int = 0, device: str | None = None
+):
     """(model, state, params) of the dam break: column a x 2a, tank 5a x depth x 3a [m]."""
     if resolution < 2:
         raise ValueError(f"--resolution must be >= 2, got {resolution}")
@@ -43,8 +44,14 @@ def build(*, a: float = 0.1, resolution: int = 10, depth_layers: int = 4, seed: 
     h = 3.4 * r
     c = 10.0 * math.sqrt(2.0 * G * 2.0 * a)
     visc = WATER.viscosity * (h * c) / (WATER.smoothing_length * WATER.sound_speed)
-    params = WATER.replace(particle_radius=r, smoothing_length=h, sound_speed=c, viscosity=visc,
-                           dt=0.24 * h / c, gravity=(0.0, 0.0, -G))
+    params = WATER.replace(
+        particle_radius=r,
+        smoothing_length=h,
+        sound_speed=c,
+        viscosity=visc,
+        dt=0.24 * h / c,
+        gravity=(0.0, 0.0, -G),
+    )
     depth = depth_layers * 2.0 * r
     tank = ((0.0, 0.0, 0.0), (5.0 * a, depth, 3.0 * a))
     x, radii = lattice_block((0.0, 0.0, 0.0), (a, depth, 2.0 * a), radius=r, jitter=0.01 * r, seed=seed)
@@ -96,8 +103,13 @@ def run(args) -> dict:
     from vdswarp import _warp
 
     _warp.init()
-    model, state, params = build(a=args.width, resolution=args.resolution, depth_layers=args.depth_layers,
-                                 seed=args.seed, device=args.device)
+    model, state, params = build(
+        a=args.width,
+        resolution=args.resolution,
+        depth_layers=args.depth_layers,
+        seed=args.seed,
+        device=args.device,
+    )
     solver = SPHSolver(model)
     a = args.width
     dt = params.dt
@@ -105,8 +117,11 @@ def run(args) -> dict:
     dt = args.frame_dt / substeps
     n = state.count
     if not args.quiet:
-        print(f"dam break: {n} balls, r = {params.particle_radius * 1e3:.2f} mm, dt = {dt:.2e} s, "
-              f"{substeps} substeps/frame, device {model.device}", file=sys.stderr)
+        print(
+            f"dam break: {n} balls, r = {params.particle_radius * 1e3:.2f} mm, dt = {dt:.2e} s, "
+            f"{substeps} substeps/frame, device {model.device}",
+            file=sys.stderr,
+        )
     ts, xf, frames = [0.0], [front_position(state)], [state.positions.numpy().copy()]
     t0 = time.perf_counter()
     for f in range(1, args.num_frames + 1):
@@ -120,16 +135,22 @@ def run(args) -> dict:
             el = time.perf_counter() - t0
             rate = f * substeps * n / el
             eta = el / f * (args.num_frames - f)
-            print(f"\rframe {f}/{args.num_frames}  T = {ts[-1] * math.sqrt(2 * G / a):5.2f}  "
-                  f"Z = {xf[-1] / a:5.2f}  {rate:,.0f} ball-steps/s  ETA {eta:5.1f} s", end="",
-                  file=sys.stderr, flush=True)
+            print(
+                f"\rframe {f}/{args.num_frames}  T = {ts[-1] * math.sqrt(2 * G / a):5.2f}  "
+                f"Z = {xf[-1] / a:5.2f}  {rate:,.0f} ball-steps/s  ETA {eta:5.1f} s",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
     if not args.quiet:
         print(file=sys.stderr)
     check_invariants(model, state)
     T = np.asarray(ts) * math.sqrt(2.0 * G / a)
     Z = np.asarray(xf) / a
     if args.front_csv:
-        atomic_write(args.front_csv, "T,Z\n" + "".join(f"{t:.6f},{z:.6f}\n" for t, z in zip(T, Z)))
+        atomic_write(
+            args.front_csv, "T,Z\n" + "".join(f"{t:.6f},{z:.6f}\n" for t, z in zip(T, Z, strict=True))
+        )
     if args.output:
         out = str(args.output)
         radii = state.radii.numpy()

@@ -108,8 +108,14 @@ def test_plane_box_cylinder_keep_balls_at_distance_r():
     v = rng.normal(size=(n, 3))
     params = WATER.replace(restitution=1.0, friction=0.0)
     lo, hi = np.array([-0.08, -0.08, 0.0]), np.array([0.08, 0.08, 0.12])
-    model = SPHModel(params, ground=0.01, planes=[((1.0, 1.0, 0.0), -0.09)], box=(lo, hi),
-                     cylinder=Cylinder((0.0, 0.0), 0.06, 0.0, 0.1, closed_top=True), device=DEVICE)
+    model = SPHModel(
+        params,
+        ground=0.01,
+        planes=[((1.0, 1.0, 0.0), -0.09)],
+        box=(lo, hi),
+        cylinder=Cylinder((0.0, 0.0), 0.06, 0.0, 0.1, closed_top=True),
+        device=DEVICE,
+    )
     s = _state(model, x1, v, r)
     apply_boundaries(model, s, prev_positions=x0)
     x = s.positions.numpy().astype(np.float64)
@@ -204,10 +210,15 @@ def test_fast_ball_does_not_tunnel_through_thin_wall(side):
     if side == "outside":
         wall = trimesh.creation.box(extents=(0.001, 0.2, 0.2))
     else:
-        wall = trimesh.Trimesh([[0, -0.1, -0.1], [0, 0.1, -0.1], [0, 0.1, 0.1], [0, -0.1, 0.1]],
-                               [[0, 1, 2], [0, 2, 3]], process=False)
+        wall = trimesh.Trimesh(
+            [[0, -0.1, -0.1], [0, 0.1, -0.1], [0, 0.1, 0.1], [0, -0.1, 0.1]],
+            [[0, 1, 2], [0, 2, 3]],
+            process=False,
+        )
     params = WATER.replace(gravity=(0.0, 0.0, 0.0), restitution=1.0)
-    model = SPHModel(params, mesh=wall, mesh_side=side, domain=((-0.3, -0.3, -0.3), (0.3, 0.3, 0.3)), device=DEVICE)
+    model = SPHModel(
+        params, mesh=wall, mesh_side=side, domain=((-0.3, -0.3, -0.3), (0.3, 0.3, 0.3)), device=DEVICE
+    )
     xs, s = _fast_ball_run(model)
     half = 0.0005 if side == "outside" else 0.0
     assert (xs[:, 0] <= -half - 0.005 + 1e-6).all(), xs[:, 0]
@@ -260,10 +271,24 @@ def test_pour_into_cup_mesh():
     """3,500 steps of balls poured into a cup: none outside the cavity, none inside the wall."""
     cup = make_cup()
     params = WATER.replace(friction=0.2)
-    model = SPHModel(params, mesh=cup, mesh_side="outside", ground=0.0,
-                     box=((-0.1, -0.1, 0.0), (0.1, 0.1, 0.25)), device=DEVICE)
-    em = Emitter((0.0, 0.0, 0.1), (0.0, 0.0, -1.0), spread=5.0, rate=300.0, speed=0.5, radius=0.005,
-                 nozzle_radius=0.02, seed=3)
+    model = SPHModel(
+        params,
+        mesh=cup,
+        mesh_side="outside",
+        ground=0.0,
+        box=((-0.1, -0.1, 0.0), (0.1, 0.1, 0.25)),
+        device=DEVICE,
+    )
+    em = Emitter(
+        (0.0, 0.0, 0.1),
+        (0.0, 0.0, -1.0),
+        spread=5.0,
+        rate=300.0,
+        speed=0.5,
+        radius=0.005,
+        nozzle_radius=0.02,
+        seed=3,
+    )
     s = _pour(model, em, 3500, params.dt, 150)
     assert s.count == 150
     x = s.positions.numpy().astype(np.float64)
@@ -285,8 +310,16 @@ def test_pour_onto_bunny():
     lo, hi = np.array([-0.12, -0.12, 0.0]), np.array([0.12, 0.12, 0.3])
     model = SPHModel(params, mesh=mesh0, mesh_side="outside", ground=0.0, box=(lo, hi), device=DEVICE)
     top = mesh0.bounds[1][2]
-    em = Emitter((0.0, 0.0, top + 0.04), (0.0, 0.0, -1.0), spread=10.0, rate=500.0, speed=0.5,
-                 radius=(0.004, 0.006), nozzle_radius=0.03, seed=4)
+    em = Emitter(
+        (0.0, 0.0, top + 0.04),
+        (0.0, 0.0, -1.0),
+        spread=10.0,
+        rate=500.0,
+        speed=0.5,
+        radius=(0.004, 0.006),
+        nozzle_radius=0.03,
+        seed=4,
+    )
     s = _pour(model, em, 3500, params.dt, 300)
     assert s.count == 300
     x = s.positions.numpy().astype(np.float64)

@@ -35,7 +35,7 @@ def test_kernels_integrate_to_one(h):
     wp.launch(_eval_kernels_on_grid, dim=(n, n, n), inputs=[h, n], outputs=[out], device=DEVICE)
     cell = (2.0 * h / n) ** 3
     integrals = out.numpy().astype(np.float64).sum(axis=1) * cell
-    for name, val in zip(("poly6", "spiky", "viscosity"), integrals):
+    for name, val in zip(("poly6", "spiky", "viscosity"), integrals, strict=True):
         assert abs(val - 1.0) < 0.01, f"{name} kernel integrates to {val}"
 
 
@@ -94,8 +94,7 @@ def test_gradient_and_laplacian_match_finite_differences():
 
 
 @wp.kernel
-def _antisym(d: wp.array(dtype=wp.vec3), dv: wp.array(dtype=wp.vec3), h: float,
-             g: wp.array2d(dtype=wp.vec3)):
+def _antisym(d: wp.array(dtype=wp.vec3), dv: wp.array(dtype=wp.vec3), h: float, g: wp.array2d(dtype=wp.vec3)):
     i = wp.tid()
     g[0, i] = sph.spiky_grad(d[i], h)
     g[1, i] = sph.spiky_grad(-d[i], h)
@@ -108,9 +107,13 @@ def test_gradient_and_pair_force_antisymmetric():
     d = rng.uniform(-0.02, 0.02, (500, 3)).astype(np.float32)
     dv = rng.normal(size=(500, 3)).astype(np.float32)
     g = wp.zeros((4, 500), dtype=wp.vec3, device=DEVICE)
-    wp.launch(_antisym, dim=500, inputs=[wp.array(d, dtype=wp.vec3, device=DEVICE),
-                                        wp.array(dv, dtype=wp.vec3, device=DEVICE), 0.025], outputs=[g],
-              device=DEVICE)
+    wp.launch(
+        _antisym,
+        dim=500,
+        inputs=[wp.array(d, dtype=wp.vec3, device=DEVICE), wp.array(dv, dtype=wp.vec3, device=DEVICE), 0.025],
+        outputs=[g],
+        device=DEVICE,
+    )
     g = g.numpy()
     assert np.count_nonzero(np.abs(g[0]).sum(axis=1)) > 200  # most pairs are inside the support
     np.testing.assert_array_equal(g[0], -g[1])  # bit-exact
@@ -133,7 +136,9 @@ def _brute_accel(x, v, r, m, rho, p, kappa, mu):
     h = kappa * 0.5 * (r[:, None] + r[None, :])
     inside = (dist < h) & (dist > 0)
     safe = np.where(inside, dist, 1.0)
-    grad = np.where(inside[..., None], -45 / (np.pi * h[..., None] ** 6) * ((h - safe) ** 2 / safe)[..., None] * d, 0)
+    grad = np.where(
+        inside[..., None], -45 / (np.pi * h[..., None] ** 6) * ((h - safe) ** 2 / safe)[..., None] * d, 0
+    )
     mm = m[:, None] * m[None, :]
     rr = rho[:, None] * rho[None, :]
     fp = -(p[:, None] + p[None, :])[..., None] * 0.5 * (mm / rr)[..., None] * grad
@@ -161,24 +166,38 @@ def test_density_and_forces_match_brute_force_polydisperse():
     acc = wp.zeros(n, dtype=wp.vec3, device=DEVICE)
     grid = wp.HashGrid(8, 8, 8, device=DEVICE)
     grid.build(xa, hmax)
-    wp.launch(sph.compute_density, dim=n, inputs=[grid.id, xa, ra, ma, kappa, hmax], outputs=[rho],
-              device=DEVICE)
+    wp.launch(
+        sph.compute_density, dim=n, inputs=[grid.id, xa, ra, ma, kappa, hmax], outputs=[rho], device=DEVICE
+    )
     rho_ref = _brute_density(x, r, m, kappa)
     np.testing.assert_allclose(rho.numpy(), rho_ref, rtol=1e-4)
-    wp.launch(sph.compute_pressure, dim=n, inputs=[rho, 500.0, 0, 3.0, 0.0, 7.0, 0], outputs=[p], device=DEVICE)
+    wp.launch(
+        sph.compute_pressure, dim=n, inputs=[rho, 500.0, 0, 3.0, 0.0, 7.0, 0], outputs=[p], device=DEVICE
+    )
     np.testing.assert_allclose(p.numpy(), 3.0 * (rho.numpy() - 500.0), rtol=1e-5, atol=1e-3)
-    wp.launch(sph.eval_forces, dim=n, inputs=[grid.id, xa, va, ra, ma, rho, p, kappa, hmax, 0.05],
-              outputs=[acc], device=DEVICE)
-    a_ref = _brute_accel(x, v, r, m, rho.numpy().astype(np.float64), p.numpy().astype(np.float64), kappa, 0.05)
+    wp.launch(
+        sph.eval_forces,
+        dim=n,
+        inputs=[grid.id, xa, va, ra, ma, rho, p, kappa, hmax, 0.05],
+        outputs=[acc],
+        device=DEVICE,
+    )
+    a_ref = _brute_accel(
+        x, v, r, m, rho.numpy().astype(np.float64), p.numpy().astype(np.float64), kappa, 0.05
+    )
     scale = np.abs(a_ref).max()
     assert scale > 0
     np.testing.assert_allclose(acc.numpy(), a_ref, rtol=1e-3, atol=1e-4 * scale)
     # fused density + pressure kernel gives the same numbers
     rho2 = wp.zeros(n, dtype=float, device=DEVICE)
     p2 = wp.zeros(n, dtype=float, device=DEVICE)
-    wp.launch(sph.compute_density_pressure, dim=n,
-              inputs=[grid.id, xa, ra, ma, kappa, hmax, 500.0, 0, 3.0, 0.0, 7.0, 0], outputs=[rho2, p2],
-              device=DEVICE)
+    wp.launch(
+        sph.compute_density_pressure,
+        dim=n,
+        inputs=[grid.id, xa, ra, ma, kappa, hmax, 500.0, 0, 3.0, 0.0, 7.0, 0],
+        outputs=[rho2, p2],
+        device=DEVICE,
+    )
     np.testing.assert_array_equal(rho2.numpy(), rho.numpy())
     np.testing.assert_array_equal(p2.numpy(), p.numpy())
 

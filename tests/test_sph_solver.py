@@ -80,7 +80,7 @@ def test_hydrostatic_column_settles():
     rho = s.density.numpy()
     h = params.smoothing_length
     top = xs[:, 2].max()
-    interior = ((xs[:, :2] > h).all(1) & (xs[:, :2] < 0.06 - h).all(1) & (xs[:, 2] > h) & (xs[:, 2] < top - h))
+    interior = (xs[:, :2] > h).all(1) & (xs[:, :2] < 0.06 - h).all(1) & (xs[:, 2] > h) & (xs[:, 2] < top - h)
     assert interior.sum() >= 20
     med = np.median(rho[interior])
     assert abs(med / params.rest_density - 1.0) < 0.03, med
@@ -98,7 +98,9 @@ def test_state_read_write_round_trip_and_walls_alone():
     solver = SPHSolver(model)
     solver.step(s, s, WATER.dt)
     before = s.positions.numpy().copy()
-    moved = before + np.array([0.0, 0.0, -0.05], dtype=np.float32)  # pushes the bottom layers through the floor
+    moved = before + np.array(
+        [0.0, 0.0, -0.05], dtype=np.float32
+    )  # pushes the bottom layers through the floor
     s.positions.assign(moved)
     np.testing.assert_array_equal(s.positions.numpy(), moved)
     solver.apply_boundaries(s, prev_positions=before)

@@ -423,9 +423,12 @@ class SPHModel:
         if mesh is not None:
             self.mesh = load_mesh(mesh, require_closed=(mesh_side != "two-sided"))
             self.wp_mesh = wp.Mesh(
-                points=wp.array(np.asarray(self.mesh.vertices, dtype=np.float32), dtype=wp.vec3, device=self.device),
-                indices=wp.array(np.asarray(self.mesh.faces, dtype=np.int32).reshape(-1), dtype=int,
-                                 device=self.device),
+                points=wp.array(
+                    np.asarray(self.mesh.vertices, dtype=np.float32), dtype=wp.vec3, device=self.device
+                ),
+                indices=wp.array(
+                    np.asarray(self.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device=self.device
+                ),
             )
             bounds.append((np.asarray(self.mesh.bounds[0]), np.asarray(self.mesh.bounds[1])))
 
@@ -468,8 +471,9 @@ class SPHModel:
         r = np.asarray(radii, dtype=np.float64)
         return self.params.reference_mass * (r / self.params.particle_radius) ** 3
 
-    def state(self, positions, *, velocities=None, radii=None, masses=None, capacity: int | None = None
-              ) -> SPHState:
+    def state(
+        self, positions, *, velocities=None, radii=None, masses=None, capacity: int | None = None
+    ) -> SPHState:
         """A new :class:`SPHState` on the model's device.
 
         Args:
@@ -485,8 +489,11 @@ class SPHModel:
             radii = self.params.particle_radius
         r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
         v = np.zeros((n, 3)) if velocities is None else np.asarray(velocities, dtype=np.float64).reshape(n, 3)
-        m = self.default_masses(r) if masses is None else np.broadcast_to(
-            np.asarray(masses, dtype=np.float64), (n,)).copy()
+        m = (
+            self.default_masses(r)
+            if masses is None
+            else np.broadcast_to(np.asarray(masses, dtype=np.float64), (n,)).copy()
+        )
         _check_balls(x, v, r, m)
         cap = n if capacity is None else int(capacity)
         if cap < n:
@@ -573,8 +580,14 @@ class SPHState:
         if other.count > self.capacity:
             raise ValueError(f"state capacity {self.capacity} < {other.count} balls")
         n = other.count
-        for dst, src in ((self._x, other._x), (self._v, other._v), (self._r, other._r), (self._m, other._m),
-                         (self._rho, other._rho), (self._p, other._p)):
+        for dst, src in (
+            (self._x, other._x),
+            (self._v, other._v),
+            (self._r, other._r),
+            (self._m, other._m),
+            (self._rho, other._rho),
+            (self._p, other._p),
+        ):
             if n:
                 wp.copy(dst, src, count=n)
         self.count = n
@@ -637,9 +650,20 @@ class SPHSolver:
         wp.launch(
             _sph.compute_density_pressure,
             dim=n,
-            inputs=[grid.id, state.positions, state.radii, state.masses, self.model.kappa, h_max,
-                    p.rest_density, self._eos, p.stiffness, self._tait_b, p.tait_gamma,
-                    int(p.clamp_negative_pressure)],
+            inputs=[
+                grid.id,
+                state.positions,
+                state.radii,
+                state.masses,
+                self.model.kappa,
+                h_max,
+                p.rest_density,
+                self._eos,
+                p.stiffness,
+                self._tait_b,
+                p.tait_gamma,
+                int(p.clamp_negative_pressure),
+            ],
             outputs=[state.density, state.pressure],
             device=self.model.device,
         )
@@ -670,16 +694,35 @@ class SPHSolver:
         wp.launch(
             _sph.eval_forces,
             dim=n,
-            inputs=[self._grid.id, state_in.positions, state_in.velocities, state_in.radii, state_in.masses,
-                    state_in.density, state_in.pressure, self.model.kappa, h_max, p.viscosity],
+            inputs=[
+                self._grid.id,
+                state_in.positions,
+                state_in.velocities,
+                state_in.radii,
+                state_in.masses,
+                state_in.density,
+                state_in.pressure,
+                self.model.kappa,
+                h_max,
+                p.viscosity,
+            ],
             outputs=[accel],
             device=dev,
         )
         wp.launch(
             _integrate.integrate_and_collide,
             dim=n,
-            inputs=[state_in.positions, state_in.velocities, accel, state_in.radii, wp.vec3(*p.gravity),
-                    float(dt), p.accel_limit, p.speed_limit, self.model.boundaries],
+            inputs=[
+                state_in.positions,
+                state_in.velocities,
+                accel,
+                state_in.radii,
+                wp.vec3(*p.gravity),
+                float(dt),
+                p.accel_limit,
+                p.speed_limit,
+                self.model.boundaries,
+            ],
             outputs=[state_out.positions, state_out.velocities],
             device=dev,
         )
@@ -740,8 +783,9 @@ def sample_radii(spec: RadiusSpec, n: int, rng: np.random.Generator) -> np.ndarr
     return r
 
 
-def lattice_block(lo, hi, *, radius: float, spacing: float | None = None, jitter: float = 0.0,
-                  seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def lattice_block(
+    lo, hi, *, radius: float, spacing: float | None = None, jitter: float = 0.0, seed: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Balls of one radius on a simple cubic lattice filling the box ``[lo, hi]`` [m].
 
     Centres sit at ``lo + r + k * spacing`` (default spacing ``2 r``, touching balls) and no ball
@@ -769,8 +813,9 @@ def lattice_block(lo, hi, *, radius: float, spacing: float | None = None, jitter
     return x, np.full(len(x), float(radius))
 
 
-def random_block(lo, hi, count: int, *, radius: RadiusSpec, seed: int | None = None,
-                 max_tries: int = 200) -> tuple[np.ndarray, np.ndarray]:
+def random_block(
+    lo, hi, count: int, *, radius: RadiusSpec, seed: int | None = None, max_tries: int = 200
+) -> tuple[np.ndarray, np.ndarray]:
     """Up to ``count`` non-overlapping balls placed at random inside the box ``[lo, hi]`` [m].
 
     Radii are drawn from ``radius`` (see :func:`sample_radii`) and sorted largest first; each ball
@@ -879,12 +924,17 @@ class Emitter:
         cz = rng.uniform(cos_max, 1.0, k)  # uniform on the spherical cap
         phi = rng.uniform(0.0, 2 * math.pi, k)
         sz = np.sqrt(np.maximum(0.0, 1.0 - cz * cz))
-        dirs = (cz[:, None] * self.direction + (sz * np.cos(phi))[:, None] * u
-                + (sz * np.sin(phi))[:, None] * w)
+        dirs = (
+            cz[:, None] * self.direction + (sz * np.cos(phi))[:, None] * u + (sz * np.sin(phi))[:, None] * w
+        )
         rad = self.nozzle_radius * np.sqrt(rng.random(k))
         ang = rng.uniform(0.0, 2 * math.pi, k)
-        x = (self.position + (rad * np.cos(ang))[:, None] * u + (rad * np.sin(ang))[:, None] * w
-             + dirs * (self.speed * ages)[:, None])
+        x = (
+            self.position
+            + (rad * np.cos(ang))[:, None] * u
+            + (rad * np.sin(ang))[:, None] * w
+            + dirs * (self.speed * ages)[:, None]
+        )
         v = dirs * self.speed
         r = sample_radii(self.radius, k, rng)
         return x, v, r, model.default_masses(r)
