@@ -145,10 +145,14 @@ def compute_density(
     xi = x[i]
     ri = radius[i]
     s = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    q2 = query_radius * query_radius
     for j in wp.hash_grid_query(grid, xi, query_radius):
         d = xi - x[j]
-        h = pair_support(ri, radius[j], kappa)
-        s += mass[j] * poly6(wp.dot(d, d), h)
+        r2 = wp.dot(d, d)
+        if r2 < q2:  # most grid candidates are out of range: skip their other loads
+            h = pair_support(ri, radius[j], kappa)
+            if r2 < h * h:
+                s += mass[j] * poly6(r2, h)
     rho[i] = s
 
 
@@ -225,10 +229,15 @@ def eval_forces(
     rhoi = rho[i]
     pi = pressure[i]
     f = wp.vec3(0.0)
+    q2 = query_radius * query_radius
     for j in wp.hash_grid_query(grid, xi, query_radius):
         if j != i:
-            h = pair_support(ri, radius[j], kappa)
-            f += pair_force(xi - x[j], vi - v[j], mi, mass[j], rhoi, rho[j], pi, pressure[j], h, viscosity)
+            d = xi - x[j]
+            r2 = wp.dot(d, d)
+            if r2 < q2:  # load the neighbour's other fields only when it can be in range
+                h = pair_support(ri, radius[j], kappa)
+                if r2 < h * h:
+                    f += pair_force(d, vi - v[j], mi, mass[j], rhoi, rho[j], pi, pressure[j], h, viscosity)
     accel[i] = f / mi
 
 
@@ -257,9 +266,13 @@ def compute_density_pressure(
     xi = x[i]
     ri = radius[i]
     s = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    q2 = query_radius * query_radius
     for j in wp.hash_grid_query(grid, xi, query_radius):
         d = xi - x[j]
-        h = pair_support(ri, radius[j], kappa)
-        s += mass[j] * poly6(wp.dot(d, d), h)
+        r2 = wp.dot(d, d)
+        if r2 < q2:  # most grid candidates are out of range: skip their other loads
+            h = pair_support(ri, radius[j], kappa)
+            if r2 < h * h:
+                s += mass[j] * poly6(r2, h)
     rho[i] = s
     pressure[i] = pressure_eos(s, rest_density, eos, stiffness, tait_b, tait_gamma, clamp_negative)
