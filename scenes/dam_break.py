@@ -103,6 +103,8 @@ def run(args) -> dict:
     from vdswarp import _warp
 
     _warp.init()
+    if args.output and not str(args.output).lower().endswith((".usd", ".usda", ".usdc", ".npz")):
+        raise ValueError(f"--output must end in .usd, .usda, .usdc or .npz, got {str(args.output)!r}")
     model, state, params = build(
         a=args.width,
         resolution=args.resolution,

@@ -546,13 +546,24 @@ class SPHState:
         self._m = wp.zeros(c, dtype=float, device=device)
         self._rho = wp.zeros(c, dtype=float, device=device)
         self._p = wp.zeros(c, dtype=float, device=device)
+        self._views_count = -1
+        self._views = ()
 
-    positions = property(lambda self: self._x[: self.count], doc="positions [m], (n,) vec3")
-    velocities = property(lambda self: self._v[: self.count], doc="velocities [m/s], (n,) vec3")
-    radii = property(lambda self: self._r[: self.count], doc="radii [m], (n,)")
-    masses = property(lambda self: self._m[: self.count], doc="masses [kg], (n,)")
-    density = property(lambda self: self._rho[: self.count], doc="densities [kg/m^3], (n,)")
-    pressure = property(lambda self: self._p[: self.count], doc="pressures [Pa], (n,)")
+    def _view(self, k: int) -> wp.array:
+        # views of the first ``count`` entries, cached: creating a wp.array view costs microseconds,
+        # which adds up at GPU step rates
+        if self._views_count != self.count:
+            n = self.count
+            self._views = tuple(a[:n] for a in (self._x, self._v, self._r, self._m, self._rho, self._p))
+            self._views_count = n
+        return self._views[k]
+
+    positions = property(lambda self: self._view(0), doc="positions [m], (n,) vec3")
+    velocities = property(lambda self: self._view(1), doc="velocities [m/s], (n,) vec3")
+    radii = property(lambda self: self._view(2), doc="radii [m], (n,)")
+    masses = property(lambda self: self._view(3), doc="masses [kg], (n,)")
+    density = property(lambda self: self._view(4), doc="densities [kg/m^3], (n,)")
+    pressure = property(lambda self: self._view(5), doc="pressures [Pa], (n,)")
 
     def append(self, positions, velocities, radii, masses) -> None:
         """Add balls (numpy arrays (k, 3), (k, 3), (k,), (k,) in SI units) after the current ones."""
@@ -620,6 +631,9 @@ class SPHSolver:
         self._grid = None
         self._grid_dims = None
         self._accel = None
+        self._accel_buf = None
+        self._gravity = wp.vec3(*p.gravity)
+        self._clamp = int(p.clamp_negative_pressure)
 
     def _grid_for(self, cell: float) -> wp.HashGrid:
         dom = self.model.domain
@@ -634,9 +648,12 @@ class SPHSolver:
         return self._grid
 
     def _scratch(self, n: int) -> wp.array:
-        if self._accel is None or self._accel.shape[0] < n:
-            self._accel = wp.zeros(max(n, 1), dtype=wp.vec3, device=self.model.device)
-        return self._accel[:n]
+        if self._accel is None or self._accel_buf.shape[0] < n:
+            self._accel_buf = wp.zeros(max(n, 1024), dtype=wp.vec3, device=self.model.device)
+            self._accel = None
+        if self._accel is None or self._accel.shape[0] != n:
+            self._accel = self._accel_buf[:n]
+        return self._accel
 
     def compute_density(self, state: SPHState) -> None:
         """Compute ``state.density`` and ``state.pressure`` for the current positions."""
@@ -662,7 +679,7 @@ class SPHSolver:
                 p.stiffness,
                 self._tait_b,
                 p.tait_gamma,
-                int(p.clamp_negative_pressure),
+                self._clamp,
             ],
             outputs=[state.density, state.pressure],
             device=self.model.device,
@@ -717,7 +734,7 @@ class SPHSolver:
                 state_in.velocities,
                 accel,
                 state_in.radii,
-                wp.vec3(*p.gravity),
+                self._gravity,
                 float(dt),
                 p.accel_limit,
                 p.speed_limit,
