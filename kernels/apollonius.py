@@ -255,24 +255,22 @@ def tangent_to_fourth(
 
 
 @wp.func
-def arc_tmax(
-    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, t0: wp.float64, t1: wp.float64
-) -> wp.float64:
-    """Largest sphere radius on the arc from parameter s0, ``delta`` along ``dir``."""
-    tm = wp.max(t0, t1)
-    if tri.kind == TRI_ELLIPSE:
-        # theta = 0 is the largest radius of the ellipse
-        u = dir * (wp.float64(0.0) - s0)
-        u = u - TWO_PI * wp.floor(u / TWO_PI)
-        if u <= delta:
-            tm = tri.tc + tri.at
-    return tm
-
-
-@wp.func
 def cell_coord(g: BallGrid, x: wp.float64, n: int) -> int:
     c = int(wp.floor(x / g.h))
     return wp.clamp(c, 0, n - 1)
+
+
+@wp.func
+def cover_radius(g: BallGrid, X: wp.vec3d) -> wp.float64:
+    """Distance from X to the farthest corner of the grid's box (all centres lie in it)."""
+    lo = g.lower
+    hi = g.lower + wp.vec3d(wp.float64(g.nx) * g.h, wp.float64(g.ny) * g.h, wp.float64(g.nz) * g.h)
+    f = wp.vec3d(
+        wp.max(wp.abs(X[0] - lo[0]), wp.abs(X[0] - hi[0])),
+        wp.max(wp.abs(X[1] - lo[1]), wp.abs(X[1] - hi[1])),
+        wp.max(wp.abs(X[2] - lo[2]), wp.abs(X[2] - hi[2])),
+    )
+    return wp.length(f)
 
 
 @wp.struct
@@ -282,7 +280,48 @@ class TraceResult:
     mu: wp.float64
     delta: wp.float64  # parameter step from the start
     degenerate: int  # 1 when another ball is tangent at (numerically) the same point
-    searched: wp.float64  # final search radius
+
+
+@wp.func
+def range_on_arc(
+    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, t0: wp.float64, t1: wp.float64,
+    mu0: wp.float64, mu1: wp.float64,
+) -> wp.vec4d:
+    """(t_lo, t_hi, mu_lo, mu_hi): the ranges of radius and mu over the arc from s0, ``delta``
+    along ``dir`` (the arc lies in the parallelogram o + [t range] q1 + [mu range] nh)."""
+    tlo = wp.min(t0, t1)
+    thi = wp.max(t0, t1)
+    mlo = wp.min(mu0, mu1)
+    mhi = wp.max(mu0, mu1)
+    if tri.kind == TRI_ELLIPSE:
+        for k in range(4):
+            ang = wp.float64(k) * wp.float64(1.5707963267948966)
+            u = dir * (ang - s0)
+            u = u - TWO_PI * wp.floor(u / TWO_PI)
+            if u <= delta:
+                tt = tri.tc + tri.at * wp.cos(ang)
+                mm = tri.mu_ax * wp.sin(ang)
+                tlo = wp.min(tlo, tt)
+                thi = wp.max(thi, tt)
+                mlo = wp.min(mlo, mm)
+                mhi = wp.max(mhi, mm)
+    else:
+        if mlo <= wp.float64(0.0) and mhi >= wp.float64(0.0):
+            tlo = wp.min(tlo, trisector_t_at(tri, wp.float64(0.0)))
+    return wp.vec4d(tlo, thi, mlo, mhi)
+
+
+@wp.func
+def arc_bound(tri: Trisector, rg: wp.vec4d) -> wp.vec4d:
+    """Ball (centre xyz, radius) containing every tangent sphere of the arc with ranges ``rg``."""
+    half = wp.float64(0.5)
+    tm = half * (rg[0] + rg[1])
+    mm = half * (rg[2] + rg[3])
+    dt = half * (rg[1] - rg[0])
+    dm = half * (rg[3] - rg[2])
+    pc = tri.o + tm * tri.q1 + mm * tri.nh
+    rc = wp.max(wp.length(dt * tri.q1 + dm * tri.nh), wp.length(dt * tri.q1 - dm * tri.nh))
+    return wp.vec4d(pc[0], pc[1], pc[2], rc + rg[1])
 
 
 @wp.func
@@ -298,15 +337,22 @@ def trace_edge(
     tri: Trisector,
     s0: wp.float64,
     t0: wp.float64,
+    mu0: wp.float64,
     dir: wp.float64,
     excl: int,
-    r_init: wp.float64,
     r_all: wp.float64,
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
     ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an
-    ellipse it counts as met after a full turn). Certified as described in the module docstring.
+    ellipse it counts as met after a full turn).
+
+    Certificate: every sphere on the arc found lies in the ball ``arc_bound`` (centre pc, radius
+    rho) and has radius <= t_hi, so a ball e that enters one satisfies |c_e - pc| < r_e + rho and
+    |c_e - c_m| < r_m + r_e + 2 t_hi for m = a, b, c. The search covers the ball (X, R) with
+    filter radius tcap; the result is accepted when B(pc, rho) lies in B(X, R) and t_hi <= tcap,
+    else the search is redone over the certificate's region. "No ball met" is accepted when the
+    search covered all balls, or (ellipse) the certificate of the whole turn.
     """
     res = TraceResult()
     res.e = -1
@@ -318,29 +364,39 @@ def trace_edge(
     rb = radii[b]
     rc = radii[c]
     rmin3 = wp.min(ra, wp.min(rb, rc))
+    zero = wp.float64(0.0)
     one = wp.float64(1.0)
     two = wp.float64(2.0)
     full = TWO_PI
     eps_s = wp.float64(1.0e-10)
-    R = r_init
+    sc = wp.float64(1.0)
+    if tri.kind == TRI_OPEN:
+        sc = one + wp.abs(s0)
+    X = trisector_point(tri, t0, mu0)
+    R = wp.max(t0, zero) + rmax
+    tcap = wp.max(t0, zero) + wp.float64(0.5) * rmax
     for _it in range(64):
         best = F64_INF
         second = F64_INF
         best_e = int(-1)
-        best_t = wp.float64(0.0)
-        best_mu = wp.float64(0.0)
-        tcap = (R - ra - rmax) * wp.float64(0.5)
-        lo = A - wp.vec3d(R, R, R) - g.lower
-        hi = A + wp.vec3d(R, R, R) - g.lower
+        best_t = zero
+        best_mu = zero
+        RA = ra + rmax + two * tcap
+        RB = rb + rmax + two * tcap
+        RC = rc + rmax + two * tcap
+        RX = R + rmax
+        lo = wp.max(wp.max(A - wp.vec3d(RA, RA, RA), B - wp.vec3d(RB, RB, RB)), C - wp.vec3d(RC, RC, RC))
+        lo = wp.max(lo, X - wp.vec3d(RX, RX, RX)) - g.lower
+        hi = wp.min(wp.min(A + wp.vec3d(RA, RA, RA), B + wp.vec3d(RB, RB, RB)), C + wp.vec3d(RC, RC, RC))
+        hi = wp.min(hi, X + wp.vec3d(RX, RX, RX)) - g.lower
         i0 = cell_coord(g, lo[0], g.nx)
         j0 = cell_coord(g, lo[1], g.ny)
         k0 = cell_coord(g, lo[2], g.nz)
         i1 = cell_coord(g, hi[0], g.nx)
         j1 = cell_coord(g, hi[1], g.ny)
         k1 = cell_coord(g, hi[2], g.nz)
-        sc = wp.float64(1.0)
-        if tri.kind == TRI_OPEN:
-            sc = one + wp.abs(s0)
+        if lo[0] > hi[0] or lo[1] > hi[1] or lo[2] > hi[2]:
+            i1 = i0 - 1
         for kk in range(k0, k1 + 1):
             for jj in range(j0, j1 + 1):
                 for ii in range(i0, i1 + 1):
@@ -353,6 +409,8 @@ def trace_edge(
                             continue
                         E = centers[e]
                         re = radii[e]
+                        if wp.length(E - X) >= R + re:
+                            continue
                         if wp.length(E - A) >= ra + re + two * tcap:
                             continue
                         if wp.length(E - B) >= rb + re + two * tcap:
@@ -387,9 +445,9 @@ def trace_edge(
                                 ue = wp.normalize(p - E)
                                 ua = wp.normalize(p - A)
                                 tg = trisector_tangent(tri, tr, mr) * dir
-                                if wp.dot(ue - ua, tg) >= wp.float64(0.0):
+                                if wp.dot(ue - ua, tg) >= zero:
                                     continue
-                                dl = wp.float64(0.0)
+                                dl = zero
                             if dl < best:
                                 second = best
                                 best = dl
@@ -398,33 +456,46 @@ def trace_edge(
                                 best_mu = mr
                             elif dl < second:
                                 second = dl
+        covers_all = R >= cover_radius(g, X) + rmax and two * tcap >= r_all
         if best_e >= 0:
-            tmax = arc_tmax(tri, s0, dir, best, t0, best_t)
-            need = ra + rmax + two * tmax
-            if need <= R * (one + wp.float64(1.0e-12)) or R >= r_all:
+            rg = range_on_arc(tri, s0, dir, best, t0, best_t, mu0, best_mu)
+            bd = arc_bound(tri, rg)
+            pc = wp.vec3d(bd[0], bd[1], bd[2])
+            rho = bd[3]
+            ok_ball = wp.length(pc - X) + rho <= R * (one + wp.float64(1.0e-12))
+            ok_t = rg[1] <= tcap
+            if (ok_ball and ok_t) or covers_all:
                 res.e = best_e
                 res.t = best_t
                 res.mu = best_mu
                 res.delta = best
                 if second - best <= wp.float64(1.0e-8) * sc:
                     res.degenerate = 1
-                res.searched = R
                 return res
-            R = wp.min(wp.max(need * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
+            X = pc
+            R = wp.max(rho * (one + wp.float64(1.0e-9)), wp.float64(0.0)) + wp.float64(1.0e-9) * rmax
+            tcap = wp.max(tcap, rg[1])
         else:
-            if R >= r_all:
-                res.searched = R
+            if covers_all:
                 return res
             if tri.kind == TRI_ELLIPSE:
-                # nothing met on a full turn: certified once R covers the largest sphere on it
-                need_all = ra + rmax + two * (tri.tc + tri.at)
-                if need_all <= R:
-                    res.searched = R
+                rg = range_on_arc(tri, s0, dir, full, t0, t0, mu0, mu0)
+                bd = arc_bound(tri, rg)
+                pc = wp.vec3d(bd[0], bd[1], bd[2])
+                if wp.length(pc - X) + bd[3] <= R and rg[1] <= tcap:
                     return res
-                R = wp.min(wp.max(need_all * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
-            else:
-                R = wp.min(R * two, r_all)
-    res.searched = R
+                if bd[3] >= R and rg[1] >= tcap:
+                    X = pc
+                    R = bd[3] * (one + wp.float64(1.0e-9)) + wp.float64(1.0e-9) * rmax
+                    tcap = rg[1]
+                    continue
+            # grow the search around the start
+            R = R * two + rmax
+            tcap = tcap * two + rmax
+            X = trisector_point(tri, t0, mu0)
+            if R >= r_all:
+                R = cover_radius(g, X) + rmax * (one + wp.float64(1.0e-9))
+                tcap = wp.max(tcap, r_all)
     return res
 
 
@@ -707,8 +778,7 @@ def trace_from(
             dir = wp.float64(1.0)
         else:
             dir = wp.float64(-1.0)
-    r0 = ra + rmax + wp.float64(2.0) * wp.max(t0, wp.float64(0.0)) + wp.float64(2.0) * g.h
-    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, dir, d, r0, r_all)
+    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all)
     flags = int(2)
     if tri.kind == TRI_ELLIPSE:
         flags = 4
