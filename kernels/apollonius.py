@@ -894,3 +894,207 @@ def canonicalize_vertices(
             t_out[i] = t2
             root_out[i] = 1
         return
+
+
+# ----------------------------------------------------------------------------------------------
+# edge geometry
+
+
+@wp.func
+def edge_arc(
+    tri: Trisector,
+    pv0: wp.vec3d,
+    tv0: wp.float64,
+    has0: int,
+    pv1: wp.vec3d,
+    tv1: wp.float64,
+    has1: int,
+    dir: wp.float64,
+    t_far: wp.float64,
+) -> wp.vec3d:
+    """(s_start, delta, dir) of an edge's arc in the trisector parameter; an open end with no
+    vertex is cut where the sphere radius reaches ``t_far``; a vertex-less ellipse is a full turn."""
+    zero = wp.float64(0.0)
+    if tri.kind == TRI_ELLIPSE:
+        if has0 == 0:
+            return wp.vec3d(zero, TWO_PI, wp.float64(1.0))
+        s0 = trisector_param(tri, tv0, wp.dot(pv0 - tri.o, tri.nh))
+        if has1 == 0:
+            return wp.vec3d(s0, TWO_PI, dir)
+        s1 = trisector_param(tri, tv1, wp.dot(pv1 - tri.o, tri.nh))
+        dl = dir * (s1 - s0)
+        dl = dl - TWO_PI * wp.floor(dl / TWO_PI)
+        if dl <= wp.float64(1.0e-12):
+            dl = TWO_PI
+        return wp.vec3d(s0, dl, dir)
+    # open branch: |mu| where t = t_far
+    gf = tri.alpha * t_far * t_far + wp.float64(2.0) * tri.beta * t_far + tri.gamma
+    mfar = wp.sqrt(wp.max(gf, zero))
+    if has0 == 0:
+        return wp.vec3d(-mfar, wp.float64(2.0) * mfar, wp.float64(1.0))
+    s0 = wp.dot(pv0 - tri.o, tri.nh)
+    s1 = dir * wp.max(mfar, wp.abs(s0))
+    if has1 != 0:
+        s1 = wp.dot(pv1 - tri.o, tri.nh)
+    return wp.vec3d(s0, wp.max(dir * (s1 - s0), zero), dir)
+
+
+@wp.kernel
+def edge_points_at_radius(
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    triples: wp.array(dtype=wp.vec3i),
+    ev: wp.array(dtype=wp.vec2i),
+    edirs: wp.array(dtype=wp.float64),
+    vp: wp.array(dtype=wp.vec3d),
+    vt: wp.array(dtype=wp.float64),
+    radius: wp.float64,
+    t_far: wp.float64,
+    out_p: wp.array2d(dtype=wp.vec3d),
+    out_n: wp.array(dtype=int),
+):
+    """Points of edge i whose tangent sphere has radius ``radius`` (0, 1 or 2 of them)."""
+    i = wp.tid()
+    tr3 = triples[i]
+    A = centers[tr3[0]]
+    tri = make_trisector(A, radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    out_n[i] = 0
+    if tri.kind == TRI_NONE:
+        return
+    v = ev[i]
+    has0 = int(0)
+    has1 = int(0)
+    p0 = wp.vec3d()
+    p1 = wp.vec3d()
+    t0 = wp.float64(0.0)
+    t1 = wp.float64(0.0)
+    if v[0] >= 0:
+        has0 = 1
+        p0 = vp[v[0]]
+        t0 = vt[v[0]]
+    if v[1] >= 0:
+        has1 = 1
+        p1 = vp[v[1]]
+        t1 = vt[v[1]]
+    arc = edge_arc(tri, p0, t0, has0, p1, t1, has1, edirs[i], wp.max(t_far, radius * wp.float64(2.0)))
+    if tri.kind == TRI_OPEN and has1 == 0:
+        arc[1] = F64_INF
+    cnt = int(0)
+    for k in range(2):
+        s = wp.float64(0.0)
+        ok = False
+        if tri.kind == TRI_ELLIPSE:
+            cth = (radius - tri.tc) / tri.at
+            if cth >= wp.float64(-1.0) and cth <= wp.float64(1.0):
+                th = wp.acos(cth)
+                s = th
+                if k == 1:
+                    s = -th
+                ok = True
+                if k == 1 and th == wp.float64(0.0):
+                    ok = False
+        else:
+            g = tri.alpha * radius * radius + wp.float64(2.0) * tri.beta * radius + tri.gamma
+            if g >= wp.float64(0.0) and tri.alpha * radius + tri.beta >= wp.float64(0.0):
+                s = wp.sqrt(g)
+                if k == 1:
+                    s = -s
+                ok = True
+                if k == 1 and g == wp.float64(0.0):
+                    ok = False
+        if not ok:
+            continue
+        u = arc[2] * (s - arc[0])
+        if tri.kind == TRI_ELLIPSE:
+            u = u - TWO_PI * wp.floor(u / TWO_PI)
+        if u >= wp.float64(0.0) and u <= arc[1]:
+            out_p[i, cnt] = trisector_point(tri, radius, trisector_mu_at(tri, s))
+            cnt += 1
+    out_n[i] = cnt
+
+
+@wp.kernel
+def edge_bezier_pieces(
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    triples: wp.array(dtype=wp.vec3i),
+    ev: wp.array(dtype=wp.vec2i),
+    edirs: wp.array(dtype=wp.float64),
+    vp: wp.array(dtype=wp.vec3d),
+    vt: wp.array(dtype=wp.float64),
+    t_far: wp.float64,
+    pieces: int,
+    out_p: wp.array2d(dtype=wp.vec3d),
+    out_w: wp.array(dtype=wp.float64),
+):
+    """Rational quadratic Bézier piece j of edge i (tid = i * pieces + j): P0, P1, P2, weight."""
+    tid = wp.tid()
+    i = tid / pieces
+    j = tid - i * pieces
+    tr3 = triples[i]
+    A = centers[tr3[0]]
+    tri = make_trisector(A, radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    out_w[tid] = wp.float64(-1.0)
+    if tri.kind == TRI_NONE:
+        return
+    v = ev[i]
+    has0 = int(0)
+    has1 = int(0)
+    p0 = wp.vec3d()
+    p1 = wp.vec3d()
+    t0 = wp.float64(0.0)
+    t1 = wp.float64(0.0)
+    if v[0] >= 0:
+        has0 = 1
+        p0 = vp[v[0]]
+        t0 = vt[v[0]]
+    if v[1] >= 0:
+        has1 = 1
+        p1 = vp[v[1]]
+        t1 = vt[v[1]]
+    arc = edge_arc(tri, p0, t0, has0, p1, t1, has1, edirs[i], t_far)
+    dir = arc[2]
+    sa = arc[0] + dir * arc[1] * wp.float64(j) / wp.float64(pieces)
+    sb = arc[0] + dir * arc[1] * wp.float64(j + 1) / wp.float64(pieces)
+    sm = wp.float64(0.5) * (sa + sb)
+    ta = trisector_t_at(tri, sa)
+    tb = trisector_t_at(tri, sb)
+    tm = trisector_t_at(tri, sm)
+    P0 = trisector_point(tri, ta, trisector_mu_at(tri, sa))
+    P2 = trisector_point(tri, tb, trisector_mu_at(tri, sb))
+    M = trisector_point(tri, tm, trisector_mu_at(tri, sm))
+    T0 = trisector_tangent(tri, ta, trisector_mu_at(tri, sa)) * dir
+    T2 = trisector_tangent(tri, tb, trisector_mu_at(tri, sb)) * dir
+    # P1 = P0 + x T0 = P2 - y T2 (least squares in the plane of the arc)
+    a11 = wp.dot(T0, T0)
+    a12 = wp.dot(T0, T2)
+    a22 = wp.dot(T2, T2)
+    dP = P2 - P0
+    b1 = wp.dot(T0, dP)
+    b2 = wp.dot(T2, dP)
+    det = a11 * a22 - a12 * a12
+    P1 = wp.float64(0.5) * (P0 + P2)
+    w = wp.float64(1.0)
+    if wp.abs(det) > wp.float64(1.0e-14) * a11 * a22:
+        x = (b1 * a22 - b2 * a12) / det
+        P1 = P0 + x * T0
+        # barycentric coordinates of M in (P0, P1, P2): M - P1 = u (P0 - P1) + v (P2 - P1)
+        e0 = P0 - P1
+        e2 = P2 - P1
+        dm = M - P1
+        c11 = wp.dot(e0, e0)
+        c12 = wp.dot(e0, e2)
+        c22 = wp.dot(e2, e2)
+        d1 = wp.dot(e0, dm)
+        d2 = wp.dot(e2, dm)
+        dd = c11 * c22 - c12 * c12
+        if dd > wp.float64(0.0):
+            uu = (d1 * c22 - d2 * c12) / dd
+            vv = (d2 * c11 - d1 * c12) / dd
+            t1b = wp.float64(1.0) - uu - vv
+            if uu > wp.float64(0.0) and vv > wp.float64(0.0):
+                w = t1b / (wp.float64(2.0) * wp.sqrt(uu * vv))
+    out_p[tid, 0] = P0
+    out_p[tid, 1] = P1
+    out_p[tid, 2] = P2
+    out_w[tid] = w
