@@ -1,0 +1,942 @@
+"""Sphere packing into a box, a z-axis cylinder or a closed triangle mesh, guided by the Voronoi
+diagram of balls (thesis section 6.1, chapter 7.1).
+
+Placement is fixed: a box occupies [0, LX] x [0, LY] x [0, LZ]; a cylinder has the z axis as its
+axis, its base at z = 0 and its top at z = H; a mesh keeps its own coordinates (times ``scale``).
+Every accepted ball lies inside the container and overlaps no other ball (to 1e-11 of the container
+size); scaffolding generators are never counted.
+
+Algorithms (``algorithm=``):
+
+- ``"V"`` (thesis Algorithms 6.1.1/6.1.2): each iteration builds the diagram of the scaffolding and
+  the packed balls; candidates are its vertices (empty spheres tangent to four generators), largest
+  void first. Equal radii: a vertex whose empty sphere holds a ball of radius r; different radii:
+  the ball of radius min(empty radius, wall clearance, rmax) >= rmin.
+- ``"VE"``: vertices plus the exact points of Voronoi edges where the empty sphere has the wanted
+  radius (r, or rmax and rmin), so the new ball touches three balls (the thesis sampled Bezier points).
+- ``"dense"`` (default): tightest fit instead of largest void.
+  Equal radii: sequential *lowest-first* deposition -- the candidate with the smallest (z, y, x) is
+  accepted first. Candidates are the exact spheres of radius r tangent to three objects among balls,
+  planes and the cylinder wall: for three balls they are exactly the points of Voronoi edges where
+  the empty sphere has radius r (``Diagram.edge_points_at_radius``; a test cross-checks the two).
+  They are generated locally around each new ball (its neighbours within 4r), kept in a heap and
+  re-validated when popped, so one insertion costs O(neighbours^2), not a rebuild.
+  Different radii: largest-first, with exact wall-tangent spheres added to the Voronoi candidates:
+  sphere tangent to a plane and the three balls of a Voronoi edge, two planes and the two balls of a
+  face, three planes and a ball (linear in (x, y, z, t, |x|^2 - t^2), one quadratic), and to the
+  cylinder wall and three objects (thesis eq. 3.3-3.11 in another form: a root of the residual
+  ``R - t - rho(x(t))`` in t, bracketed and bisected to round-off). Mesh walls: Voronoi vertices of
+  surface scaffolding and balls, pushed away from the closest mesh point (``wp.Mesh`` queries,
+  ProtoSphere-like) until the ball fits best.
+  Batched: per iteration all candidates are fitted, and a maximal set of non-conflicting ones within
+  ``batch_ratio`` of the largest is accepted at once; the diagram is updated once per iteration.
+
+Mesh scaffolding: zero-radius generators on the surface, half area-uniform and half drawn with
+weight 1/thickness^2 (thickness along the inward normal by ``wp.mesh_query_ray``), so thin parts
+(the bunny's ears) get denser generators. Zero-radius points on the surface never lie inside a
+ball inside the mesh, so they never constrain validity.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import warp as wp
+
+from . import _warp
+from . import voronoi
+
+_warp.init()
+from .kernels import packing as KP  # noqa: E402
+
+__all__ = ["Box", "Cylinder", "MeshContainer", "PackResult", "pack", "ALGORITHMS"]
+
+ALGORITHMS = ("V", "VE", "dense")
+_TOL = 1e-11  # acceptance tolerance, relative to the container size
+
+
+# ----------------------------------------------------------------------------------------------
+# containers
+
+
+class _Container:
+    planes: np.ndarray  # (k, 4): inward unit normal n and d, inside where n.x >= d
+    cyl_radius: float | None = None
+    size: float
+
+    def clearance(self, p: np.ndarray) -> np.ndarray:
+        """Distance from points (n, 3) to the boundary, positive inside."""
+        p = np.atleast_2d(p)
+        c = np.full(len(p), np.inf)
+        if len(self.planes):
+            c = (p @ self.planes[:, :3].T - self.planes[:, 3]).min(axis=1)
+        if self.cyl_radius is not None:
+            c = np.minimum(c, self.cyl_radius - np.hypot(p[:, 0], p[:, 1]))
+        return c
+
+
+@dataclass
+class Box(_Container):
+    """Box [0, lx] x [0, ly] x [0, lz] [length]."""
+
+    lx: float
+    ly: float
+    lz: float
+
+    def __post_init__(self):
+        for n, v in (("LX", self.lx), ("LY", self.ly), ("LZ", self.lz)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"box side {n} must be positive and finite, got {v!r}")
+        L = (self.lx, self.ly, self.lz)
+        rows = []
+        for a in range(3):
+            n = np.zeros(3)
+            n[a] = 1.0
+            rows.append([*n, 0.0])
+            rows.append([*(-n), -L[a]])
+        self.planes = np.array(rows)
+        self.size = max(L)
+        self.volume = self.lx * self.ly * self.lz
+        self.lo = np.zeros(3)
+        self.hi = np.array(L, dtype=float)
+        self.inradius = min(L) / 2
+
+    def describe(self):
+        return {"type": "box", "size": [self.lx, self.ly, self.lz]}
+
+    def center(self):
+        return self.hi / 2
+
+    def first_lowest(self, r):
+        return np.full(3, r)
+
+
+@dataclass
+class Cylinder(_Container):
+    """Cylinder with the z axis as axis, base at z = 0, top at z = height [length]."""
+
+    diameter: float
+    height: float
+
+    def __post_init__(self):
+        for n, v in (("diameter", self.diameter), ("height", self.height)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"cylinder {n} must be positive and finite, got {v!r}")
+        self.cyl_radius = self.diameter / 2
+        self.planes = np.array([[0, 0, 1.0, 0.0], [0, 0, -1.0, -self.height]])
+        self.size = max(self.diameter, self.height)
+        self.volume = math.pi * self.cyl_radius**2 * self.height
+        R = self.cyl_radius
+        self.lo = np.array([-R, -R, 0.0])
+        self.hi = np.array([R, R, self.height])
+        self.inradius = min(R, self.height / 2)
+
+    def describe(self):
+        return {"type": "cylinder", "diameter": self.diameter, "height": self.height}
+
+    def center(self):
+        return np.array([0.0, 0.0, self.height / 2])
+
+    def first_lowest(self, r):
+        return np.array([0.0, -(self.cyl_radius - r), r])
+
+
+class MeshContainer(_Container):
+    """A closed triangle mesh (kept in its own coordinates, times ``scale``).
+
+    Raises:
+        ValueError: if the file cannot be read or the mesh is not closed (inside undefined).
+    """
+
+    def __init__(self, path, *, scale: float = 1.0):
+        from .sph import load_mesh
+
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"mesh scale must be positive and finite, got {scale!r}")
+        try:
+            self.mesh = load_mesh(path, require_closed=True, scale=scale)
+        except ValueError as e:
+            raise ValueError(
+                f"{e}. Packing needs a closed mesh: an open or non-manifold surface has no inside, "
+                "so it is refused rather than packed (repair it first, e.g. close holes in MeshLab)"
+            ) from None
+        self.path = str(path)
+        self.scale = float(scale)
+        self.planes = np.zeros((0, 4))
+        v = np.asarray(self.mesh.vertices, dtype=np.float64)
+        self.lo, self.hi = v.min(0), v.max(0)
+        self.size = float(np.linalg.norm(self.hi - self.lo))
+        self.volume = float(self.mesh.volume)
+        self._points = wp.array(v.astype(np.float32), dtype=wp.vec3, device="cpu")
+        self._faces = wp.array(np.asarray(self.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device="cpu")
+        self.wp_mesh = wp.Mesh(points=self._points, indices=self._faces)
+        self.margin = 4e-6 * self.size  # float32 mesh queries
+        self.inradius = None
+
+    def describe(self):
+        return {"type": "mesh", "path": self.path, "scale": self.scale}
+
+    def query(self, p):
+        p = np.ascontiguousarray(np.atleast_2d(p), dtype=np.float64)
+        n = len(p)
+        clr = wp.zeros(n, dtype=wp.float64, device="cpu")
+        away = wp.zeros(n, dtype=wp.vec3d, device="cpu")
+        if n:
+            wp.launch(
+                KP.mesh_clearance,
+                n,
+                inputs=[self.wp_mesh.id, wp.array(p, dtype=wp.vec3d, device="cpu"), float(2 * self.size)],
+                outputs=[clr, away],
+                device="cpu",
+            )
+        return clr.numpy() - self.margin, away.numpy()
+
+    def clearance(self, p):
+        return self.query(p)[0]
+
+    def scaffold(self, n: int, rng) -> np.ndarray:
+        """Surface generators: n/2 area-uniform, n/2 weighted by 1/thickness^2 (thin parts denser)."""
+        import trimesh
+
+        m = 4 * n
+        pts, fi = trimesh.sample.sample_surface(self.mesh, m, seed=int(rng.integers(2**31)))
+        nrm = np.asarray(self.mesh.face_normals)[fi]
+        th = wp.zeros(m, dtype=float, device="cpu")
+        wp.launch(
+            KP.inward_thickness,
+            m,
+            inputs=[
+                self.wp_mesh.id,
+                wp.array(pts.astype(np.float32), dtype=wp.vec3, device="cpu"),
+                wp.array(nrm.astype(np.float32), dtype=wp.vec3, device="cpu"),
+                float(self.size),
+            ],
+            outputs=[th],
+            device="cpu",
+        )
+        t = np.maximum(th.numpy().astype(np.float64), 1e-3 * self.size)
+        w = 1.0 / t**2
+        k = n // 2
+        a = rng.choice(m, size=k, replace=False)
+        b = rng.choice(m, size=n - k, replace=False, p=w / w.sum())
+        return np.asarray(pts, dtype=np.float64)[np.unique(np.concatenate([a, b]))]
+
+
+# ----------------------------------------------------------------------------------------------
+# exact tangent spheres: unknowns u = (x, y, z, t, w = |x|^2 - t^2); balls and planes are linear
+
+
+def _rows_ball(c, r):
+    c = np.asarray(c, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    A = np.concatenate([-2.0 * c, -2.0 * r[:, None], np.ones((len(c), 1))], axis=1)
+    return A, r * r - (c * c).sum(axis=1)
+
+
+def _rows_plane(pl):
+    pl = np.asarray(pl, dtype=np.float64).reshape(-1, 4)
+    A = np.concatenate([pl[:, :3], -np.ones((len(pl), 1)), np.zeros((len(pl), 1))], axis=1)
+    return A, pl[:, 3]
+
+
+def _rows_fix(t, n):
+    A = np.zeros((n, 5))
+    A[:, 3] = 1.0
+    return A, np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)).copy()
+
+
+def tangent_spheres(A: np.ndarray, B: np.ndarray):
+    """Spheres satisfying four linear constraints on (x, y, z, t, w) and w = |x|^2 - t^2.
+
+    A ball (c, r) touched from outside gives ``w - 2 c.x - 2 r t = r^2 - |c|^2``; a plane
+    ``n.x >= d`` touched from inside gives ``n.x - t = d``; a fixed radius gives ``t = t0``.
+
+    Args:
+        A: (N, 4, 5) rows; B: (N, 4) right-hand sides.
+
+    Returns:
+        (centers (N, 2, 3), t (N, 2), ok (N, 2)): both roots; ``ok`` marks real roots with t >= 0.
+    """
+    N = len(A)
+    cen = np.full((N, 2, 3), np.nan)
+    tt = np.full((N, 2), np.nan)
+    if N == 0:
+        return cen, tt, np.zeros((N, 2), dtype=bool)
+    scale = np.linalg.norm(A, axis=2)  # row norms
+    An = A / scale[:, :, None]
+    Bn = B / scale
+    u1 = np.empty((N, 5))
+    for k in range(5):
+        cols = [j for j in range(5) if j != k]
+        u1[:, k] = (-1) ** k * np.linalg.det(An[:, :, cols])
+    nu = np.linalg.norm(u1, axis=1)
+    good = nu > 1e-10
+    u1[good] /= nu[good, None]
+    AAT = An @ An.transpose(0, 2, 1)
+    u0 = np.zeros((N, 5))
+    if good.any():
+        y = np.linalg.solve(AAT[good] + 0.0, Bn[good][:, :, None])[:, :, 0]
+        u0[good] = np.einsum("nij,ni->nj", An[good], y)
+    x0, t0, w0 = u0[:, :3], u0[:, 3], u0[:, 4]
+    x1, t1, w1 = u1[:, :3], u1[:, 3], u1[:, 4]
+    a = (x1 * x1).sum(1) - t1 * t1
+    b = 2.0 * ((x0 * x1).sum(1) - t0 * t1) - w1
+    c = (x0 * x0).sum(1) - t0 * t0 - w0
+    disc = b * b - 4 * a * c
+    real = good & (disc >= 0)
+    sq = np.sqrt(np.where(real, disc, 0.0))
+    q = -0.5 * (b + np.where(b >= 0, sq, -sq))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.stack([np.where(np.abs(a) > 1e-14 * np.abs(q), q / a, np.nan), c / q], axis=1)
+    s[~real] = np.nan
+    cen = x0[:, None, :] + s[:, :, None] * x1[:, None, :]
+    tt = t0[:, None] + s * t1[:, None]
+    ok = np.isfinite(tt) & (tt >= 0) & np.isfinite(cen).all(axis=2)
+    return cen, tt, ok
+
+
+def _stack_rows(parts):
+    A = np.stack([p[0] for p in parts], axis=1)
+    B = np.stack([p[1] for p in parts], axis=1)
+    return A, B
+
+
+def _cylinder_fixed_t(circ_m, circ_n, circ_h, rho0, samples=72, iters=48):
+    """Points of circles (centre m, unit normal n, radius h) at distance rho0 from the z axis.
+
+    Returns (points (P, 3), circle index (P,)). Sign changes of rho^2 - rho0^2 over the angle are
+    bracketed and bisected to round-off (tangential double roots are missed)."""
+    N = len(circ_m)
+    if N == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    ref = np.where(np.abs(circ_n[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    e1 = np.cross(circ_n, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(circ_n, e1)
+
+    def g(i, th):
+        p = circ_m[i] + circ_h[i, None] * (np.cos(th)[:, None] * e1[i] + np.sin(th)[:, None] * e2[i])
+        return p, p[:, 0] ** 2 + p[:, 1] ** 2 - rho0 * rho0
+
+    th = np.linspace(0, 2 * np.pi, samples + 1)
+    ii = np.repeat(np.arange(N), samples + 1)
+    _, gv = g(ii, np.tile(th, N))
+    gv = gv.reshape(N, samples + 1)
+    ci, k = np.nonzero((gv[:, :-1] < 0) != (gv[:, 1:] < 0))
+    lo, hi = th[k].copy(), th[k + 1].copy()
+    glo = gv[ci, k]
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        _, gm = g(ci, mid)
+        same = (gm < 0) == (glo < 0)
+        lo = np.where(same, mid, lo)
+        glo = np.where(same, gm, glo)
+        hi = np.where(same, hi, mid)
+    p, _ = g(ci, 0.5 * (lo + hi))
+    return p, ci
+
+
+def _cylinder_variable_t(A3, B3, R, tlo, thi, samples=24, iters=50):
+    """Spheres tangent to three linear objects (rows A3 (N,3,5), B3) and inside the cylinder wall
+    of radius R (rho = R - t), with t in [tlo, thi]: roots of R - t - rho(x(t)) per quadratic branch.
+
+    Returns (centers (P, 3), t (P,))."""
+    N = len(A3)
+    if N == 0 or thi <= tlo:
+        return np.zeros((0, 3)), np.zeros(0)
+
+    def resid(idx, t):
+        Af, Bf = _rows_fix(t, len(idx))
+        A = np.concatenate([A3[idx], Af[:, None, :]], axis=1)
+        B = np.concatenate([B3[idx], Bf[:, None]], axis=1)
+        c, tt, ok = tangent_spheres(A, B)
+        f = R - t[:, None] - np.hypot(c[:, :, 0], c[:, :, 1])
+        f[~ok] = np.nan
+        return c, f
+
+    ts = np.linspace(tlo, thi, samples)
+    idx = np.repeat(np.arange(N), samples)
+    _, f = resid(idx, np.tile(ts, N))
+    f = f.reshape(N, samples, 2)
+    out_c, out_t = [], []
+    for br in range(2):
+        fb = f[:, :, br]
+        ci, k = np.nonzero(np.isfinite(fb[:, :-1]) & np.isfinite(fb[:, 1:]) & ((fb[:, :-1] < 0) != (fb[:, 1:] < 0)))
+        if len(ci) == 0:
+            continue
+        lo, hi = ts[k].copy(), ts[k + 1].copy()
+        flo = fb[ci, k]
+        for _ in range(iters):
+            mid = 0.5 * (lo + hi)
+            _, fm = resid(ci, mid)
+            fm = fm[:, br]
+            same = (fm < 0) == (flo < 0)
+            lo = np.where(same, mid, lo)
+            flo = np.where(same, fm, flo)
+            hi = np.where(same, hi, mid)
+        tm = 0.5 * (lo + hi)
+        c, fm = resid(ci, tm)
+        keep = np.isfinite(fm[:, br])
+        out_c.append(c[keep, br])
+        out_t.append(tm[keep])
+    if not out_c:
+        return np.zeros((0, 3)), np.zeros(0)
+    return np.concatenate(out_c), np.concatenate(out_t)
+
+
+# ----------------------------------------------------------------------------------------------
+# results
+
+
+@dataclass
+class PackResult:
+    """A packing: ``centers`` (n, 3) and ``radii`` (n,) [length] of the packed balls only (no
+    scaffolding), ``scaffold`` (m, 3) zero-radius generators used, and ``stats`` (JSON-ready)."""
+
+    centers: np.ndarray
+    radii: np.ndarray
+    scaffold: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+class _Progress:
+    def __init__(self, quiet, label):
+        self.quiet, self.label, self.t0, self.last = quiet, label, time.perf_counter(), time.perf_counter()
+
+    def __call__(self, msg, force=False):
+        now = time.perf_counter()
+        if self.quiet or (not force and now - self.last < 1.0):
+            return
+        self.last = now
+        print(f"\r[pack {self.label}] {now - self.t0:7.1f} s  {msg}", end="", file=sys.stderr, flush=True)
+
+    def done(self):
+        if not self.quiet and time.perf_counter() - self.t0 > 1.0:
+            print(file=sys.stderr)
+
+
+def _diagram(prev, centers, radii, n_old):
+    """Diagram of all generators, from ``prev`` (first ``n_old`` of them) by incremental insertion
+    where ``Diagram.insert`` is available, else by a full build."""
+    if prev is not None and hasattr(prev, "insert") and n_old > 0:
+        try:
+            return prev.insert(centers[n_old:], radii[n_old:]), "insert"
+        except NotImplementedError:
+            pass
+    return voronoi.build(centers, radii), "build"
+
+
+# ----------------------------------------------------------------------------------------------
+# validation of radii and sizes
+
+
+def _check_radii(container, radius, rmin, rmax):
+    if radius is not None:
+        if rmin is not None or rmax is not None:
+            raise ValueError("give either radius or rmin/rmax, not both")
+        if not (math.isfinite(radius) and radius > 0):
+            raise ValueError(f"radius must be positive and finite, got {radius!r}")
+        rmin = rmax = float(radius)
+    else:
+        if rmin is None:
+            raise ValueError("give radius, or rmin (and optionally rmax)")
+        if not (math.isfinite(rmin) and rmin > 0):
+            raise ValueError(f"rmin must be positive and finite, got {rmin!r}")
+        if rmax is None:
+            rmax = math.inf
+        if not rmax > 0:
+            raise ValueError(f"rmax must be positive, got {rmax!r}")
+        if rmin > rmax:
+            raise ValueError(f"rmin = {rmin} is larger than rmax = {rmax}")
+    if container.inradius is not None and rmin > container.inradius * (1 + 1e-12):
+        raise ValueError(
+            f"the container ({container.describe()}) is smaller than one ball of radius {rmin}: "
+            f"its largest inscribed ball has radius {container.inradius}"
+        )
+    return float(rmin), float(rmax)
+
+
+# ----------------------------------------------------------------------------------------------
+# equal radii, lowest first (sequential, local exact candidates)
+
+
+class _CellGrid:
+    def __init__(self, h):
+        self.h = h
+        self.cells: dict = {}
+
+    def add(self, i, p):
+        self.cells.setdefault(tuple(np.floor(p / self.h).astype(int)), []).append(i)
+
+    def near(self, p, radius):
+        k = np.floor(p / self.h).astype(int)
+        m = int(math.ceil(radius / self.h))
+        out = []
+        cells = self.cells
+        for dx in range(-m, m + 1):
+            for dy in range(-m, m + 1):
+                for dz in range(-m, m + 1):
+                    v = cells.get((k[0] + dx, k[1] + dy, k[2] + dz))
+                    if v:
+                        out.extend(v)
+        return out
+
+
+def _pack_lowest(container, r, progress, max_balls):
+    size = container.size
+    tol = _TOL * size
+    C = np.zeros((1024, 3))
+    n = 0
+    grid = _CellGrid(2 * r)
+    planes = container.planes
+    cylR = container.cyl_radius
+    heap = []
+    counter = itertools.count()
+    q = 1e-7 * r
+    it_rows = []
+    cur = {"found": 0, "outside": 0, "tested": 0, "accepted": 0}
+
+    def key(p):
+        return (round(p[2] / q), round(p[1] / q), round(p[0] / q))
+
+    def add_ball(p):
+        nonlocal n, C
+        if n == len(C):
+            C = np.concatenate([C, np.zeros_like(C)])
+        C[n] = p
+        grid.add(n, p)
+        n += 1
+        return n - 1
+
+    def gen(b):
+        cb = C[b]
+        J = np.array([j for j in grid.near(cb, 4 * r + tol) if j != b], dtype=np.int64)
+        if len(J):
+            J = J[np.linalg.norm(C[J] - cb, axis=1) <= 4 * r + tol]
+        CJ = C[J]
+        parts_A, parts_B = [], []
+        ball_b = _rows_ball(cb[None], [r])
+        pg_b = cb @ planes[:, :3].T - planes[:, 3] if len(planes) else np.zeros(0)
+        near_pl = np.nonzero(pg_b <= 3 * r + tol)[0]
+
+        def add(rows):
+            A, B = _stack_rows(rows)
+            parts_A.append(A)
+            parts_B.append(B)
+
+        m = len(J)
+        if m >= 2:
+            D = np.linalg.norm(CJ[:, None] - CJ[None], axis=2)
+            a, bb = np.triu_indices(m, 1)
+            sel = D[a, bb] <= 4 * r + tol
+            a, bb = a[sel], bb[sel]
+            k = len(a)
+            if k:
+                add([
+                    (np.repeat(ball_b[0], k, 0), np.repeat(ball_b[1], k)),
+                    _rows_ball(CJ[a], np.full(k, r)),
+                    _rows_ball(CJ[bb], np.full(k, r)),
+                    _rows_fix(r, k),
+                ])
+        for p in near_pl:
+            pg = CJ @ planes[p, :3] - planes[p, 3] if m else np.zeros(0)
+            jj = np.nonzero(pg <= 3 * r + tol)[0]
+            k = len(jj)
+            if k:
+                add([
+                    (np.repeat(ball_b[0], k, 0), np.repeat(ball_b[1], k)),
+                    _rows_ball(CJ[jj], np.full(k, r)),
+                    _rows_plane(np.repeat(planes[p][None], k, 0)),
+                    _rows_fix(r, k),
+                ])
+        for p1, p2 in itertools.combinations(near_pl, 2):
+            add([ball_b, _rows_plane(planes[p1]), _rows_plane(planes[p2]), _rows_fix(r, 1)])
+        pts = []
+        if parts_A:
+            c, t, ok = tangent_spheres(np.concatenate(parts_A), np.concatenate(parts_B))
+            pts.append(c[ok])
+        if cylR is not None and cylR - math.hypot(cb[0], cb[1]) <= 3 * r + tol:
+            rho0 = cylR - r
+            ms, ns, hs = [], [], []
+            jl = np.nonzero(cylR - np.hypot(CJ[:, 0], CJ[:, 1]) <= 3 * r + tol)[0] if m else []
+            for j in jl:  # circle of centres at 2r from b and j
+                d = CJ[j] - cb
+                L = np.linalg.norm(d)
+                if 0 < L < 4 * r:
+                    ms.append(cb + d / 2)
+                    ns.append(d / L)
+                    hs.append(math.sqrt(4 * r * r - L * L / 4))
+            for p in near_pl:  # circle at 2r from b in the plane at distance r
+                s = cb @ planes[p, :3] - planes[p, 3] - r
+                if s < 2 * r:
+                    ms.append(cb - s * planes[p, :3])
+                    ns.append(planes[p, :3].copy())
+                    hs.append(math.sqrt(4 * r * r - s * s))
+            if ms:
+                pc, _ = _cylinder_fixed_t(np.array(ms), np.array(ns), np.array(hs), rho0)
+                pts.append(pc)
+        if not pts:
+            return
+        P = np.concatenate(pts)
+        cur["found"] += len(P)
+        inside = container.clearance(P) >= r - tol
+        cur["outside"] += int((~inside).sum())
+        P = P[inside]
+        if len(P) == 0:
+            return
+        near = np.concatenate([CJ, cb[None]])
+        gap = np.linalg.norm(P[:, None] - near[None], axis=2).min(axis=1) - 2 * r
+        P = P[gap >= -tol]
+        for p in P:
+            heapq.heappush(heap, (key(p), next(counter), p))
+
+    first = container.first_lowest(r)
+    if container.clearance(first[None])[0] < r - tol:
+        return np.zeros((0, 3)), it_rows
+    gen(add_ball(first))
+    cur["accepted"] += 1
+    chunk = 100
+    while heap and n < max_balls:
+        _, _, p = heapq.heappop(heap)
+        cur["tested"] += 1
+        J = grid.near(p, 2 * r + tol)
+        if J and (np.linalg.norm(C[J] - p, axis=1) < 2 * r - tol).any():
+            continue
+        b = add_ball(p)
+        cur["accepted"] += 1
+        gen(b)
+        if cur["accepted"] >= chunk:
+            it_rows.append(dict(cur))
+            cur = {k: 0 for k in cur}
+        progress(f"{n} balls, {len(heap)} candidates queued")
+    if cur["accepted"] or cur["found"]:
+        it_rows.append(dict(cur))
+    return C[:n].copy(), it_rows
+
+
+# ----------------------------------------------------------------------------------------------
+# batched largest-first (V, VE and dense with different radii)
+
+
+class _BallIndex:
+    """Gap from points to the packed balls, on a ``wp.HashGrid`` (float64 distances)."""
+
+    def __init__(self, centers, radii):
+        self.n = len(radii)
+        self.rmax = float(radii.max()) if self.n else 0.0
+        if self.n:
+            self.c = wp.array(centers, dtype=wp.vec3d, device="cpu")
+            self.r = wp.array(radii, dtype=wp.float64, device="cpu")
+            self.grid = wp.HashGrid(64, 64, 64, device="cpu")
+            self.grid.build(wp.array(centers.astype(np.float32), dtype=wp.vec3, device="cpu"), max(self.rmax, 1e-6) * 2)
+
+    def gap(self, P, cap):
+        """min_j |p - c_j| - r_j, capped at ``cap`` (array or scalar)."""
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        cap = np.broadcast_to(np.asarray(cap, dtype=np.float64), (len(P),)).copy()
+        if self.n == 0 or len(P) == 0:
+            return cap
+        out = wp.zeros(len(P), dtype=wp.float64, device="cpu")
+        search = (cap + self.rmax) * 1.0001 + 1e-6
+        wp.launch(
+            KP.min_gap_to_balls,
+            len(P),
+            inputs=[
+                self.grid.id,
+                wp.array(P, dtype=wp.vec3d, device="cpu"),
+                wp.zeros(len(P), dtype=wp.float64, device="cpu"),
+                self.c,
+                self.r,
+                wp.array(search.astype(np.float32), dtype=float, device="cpu"),
+                wp.array(cap, dtype=wp.float64, device="cpu"),
+            ],
+            outputs=[out],
+            device="cpu",
+        )
+        return out.numpy()
+
+
+def _wall_candidates_linear(container, d, new_mask, rmin):
+    """Exact spheres tangent to planes and balls of the diagram's edges/faces/balls that involve a
+    new ball: plane + 3 balls, 2 planes + 2 balls, 3 planes + 1 ball; and cylinder + 3 objects."""
+    planes = container.planes
+    C, Rr = d.centers, d.radii
+    out = []
+    E = d.edge_balls
+    E = E[new_mask[E].any(axis=1)] if len(E) else E
+    F = d.faces
+    F = F[new_mask[F].any(axis=1)] if len(F) else F
+    S = np.nonzero(new_mask & (d.hidden_by < 0))[0]
+    groups = []  # (rows list) per combination family
+    for p in range(len(planes)):
+        if len(E):
+            groups.append([_rows_ball(C[E[:, k]], Rr[E[:, k]]) for k in range(3)] + [_rows_plane(np.repeat(planes[p][None], len(E), 0))])
+    for p1, p2 in itertools.combinations(range(len(planes)), 2):
+        if len(F):
+            k = len(F)
+            groups.append([_rows_ball(C[F[:, 0]], Rr[F[:, 0]]), _rows_ball(C[F[:, 1]], Rr[F[:, 1]]),
+                           _rows_plane(np.repeat(planes[p1][None], k, 0)), _rows_plane(np.repeat(planes[p2][None], k, 0))])
+    for trip in itertools.combinations(range(len(planes)), 3):
+        if len(S):
+            k = len(S)
+            groups.append([_rows_ball(C[S], Rr[S])] + [_rows_plane(np.repeat(planes[p][None], k, 0)) for p in trip])
+    for g in groups:
+        c, t, ok = tangent_spheres(*_stack_rows(g))
+        ok &= t >= rmin * (1 - 1e-9)
+        out.append(c[ok])
+    if container.cyl_radius is not None:
+        R = container.cyl_radius
+        tri = []
+        if len(E):
+            tri.append([_rows_ball(C[E[:, k]], Rr[E[:, k]]) for k in range(3)])
+        for p in range(len(planes)):
+            if len(F):
+                k = len(F)
+                tri.append([_rows_ball(C[F[:, 0]], Rr[F[:, 0]]), _rows_ball(C[F[:, 1]], Rr[F[:, 1]]), _rows_plane(np.repeat(planes[p][None], k, 0))])
+        if len(S) and len(planes) == 2:
+            k = len(S)
+            tri.append([_rows_ball(C[S], Rr[S])] + [_rows_plane(np.repeat(planes[p][None], k, 0)) for p in range(2)])
+        for p in range(len(planes)):
+            if len(S):
+                # ball + plane + cylinder: one more object needed; pair with the other balls' faces above
+                pass
+        for g in tri:
+            A3, B3 = _stack_rows(g)
+            cc, _ = _cylinder_variable_t(A3, B3, R, rmin * (1 - 1e-9), container.inradius)
+            out.append(cc)
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, batch_ratio, scaffold_n):
+    equal = rmin == rmax
+    size = container.size
+    tol = _TOL * size
+    is_mesh = isinstance(container, MeshContainer)
+    rcap = rmax if math.isfinite(rmax) else size
+    if container.inradius is not None:
+        rcap = min(rcap, container.inradius)
+    if is_mesh:
+        scaffold = container.scaffold(scaffold_n, rng)
+    elif algorithm == "dense":
+        scaffold = np.zeros((0, 3))
+    else:
+        scaffold = _boundary_scaffold(container, max(2 * rmin, size / 12))
+    m = len(scaffold)
+    balls_c = np.zeros((0, 3))
+    balls_r = np.zeros(0)
+    if m == 0:  # start from the largest inscribed ball
+        balls_c = container.center()[None]
+        balls_r = np.array([rcap if not equal else rmin])
+    d = None
+    n_old = 0
+    rows = []
+    diag_mode = "build"
+    pool = np.zeros((0, 3))
+    while len(balls_r) < max_balls:
+        gens_c = np.concatenate([scaffold, balls_c])
+        gens_r = np.concatenate([np.zeros(m), balls_r])
+        cur = {"found": 0, "outside": 0, "tested": 0, "accepted": 0}
+        if len(gens_r) >= 1:
+            d, diag_mode = _diagram(d, gens_c, gens_r, n_old)
+        new_mask = np.zeros(len(gens_r), dtype=bool)
+        new_mask[n_old:] = True
+        # candidates from the diagram: vertices involving new generators
+        V = d.vertex_centers
+        vnew = new_mask[d.vertex_balls].any(axis=1) if len(V) else np.zeros(0, dtype=bool)
+        cand = [V[vnew]]
+        cur["found"] += int(vnew.sum())
+        if algorithm in ("VE", "dense") and len(d.edge_balls):
+            enew = np.nonzero(new_mask[d.edge_balls].any(axis=1))[0]
+            targets = [rmin] if equal else sorted({rmin, rcap})
+            for tr in targets:
+                if len(enew):
+                    _, pts = d.edge_points_at_radius(tr, enew)
+                    cand.append(pts)
+                    cur["found"] += len(pts)
+        if algorithm == "dense" and not is_mesh:
+            w = _wall_candidates_linear(container, d, new_mask, rmin)
+            cand.append(w)
+            cur["found"] += len(w)
+        P = np.concatenate([pool] + [c.reshape(-1, 3) for c in cand])
+        n_old = len(gens_r)
+        if len(P) == 0:
+            break
+        P = np.unique(np.round(P, 12), axis=0) if len(P) < 2_000_000 else P
+        index = _BallIndex(balls_c, balls_r)
+        if is_mesh:
+            clr, away = container.query(P)
+        else:
+            clr = container.clearance(P)
+        outside = clr <= 0
+        cur["outside"] += int(outside.sum())
+        P, clr = P[~outside], clr[~outside]
+        if is_mesh:
+            away = away[~outside]
+        gap = index.gap(P, rcap)
+        rho = np.minimum(np.minimum(gap, clr), rcap) - tol
+        if is_mesh and algorithm == "dense" and len(P):
+            P, rho = _mesh_push(container, index, P, rho, gap, clr, away, rcap, tol)
+        keep = rho >= rmin * (1 - 1e-12) - tol
+        if equal:
+            keep = rho >= rmin - tol
+        P, rho = P[keep], rho[keep]
+        pool = P  # candidates stay candidates until something takes their room
+        cur["tested"] = len(P)
+        if len(P) == 0:
+            rows.append(cur)
+            break
+        if equal:
+            rho = np.full(len(P), rmin)
+            order = np.argsort(-np.minimum(gap[keep] if not is_mesh else rho, 1e300), kind="stable")
+        else:
+            order = np.argsort(-rho, kind="stable")
+        lim = rho[order[0]] * batch_ratio
+        acc_c, acc_r = [], []
+        for i in order:
+            if rho[i] < lim or len(balls_r) + len(acc_r) >= max_balls:
+                break
+            p = P[i]
+            if acc_c:
+                dd = np.linalg.norm(np.asarray(acc_c) - p, axis=1) - np.asarray(acc_r) - rho[i]
+                if (dd < -tol).any():
+                    continue
+            acc_c.append(p)
+            acc_r.append(rho[i])
+        cur["accepted"] = len(acc_r)
+        rows.append(cur)
+        if not acc_r:
+            break
+        balls_c = np.concatenate([balls_c, np.asarray(acc_c)])
+        balls_r = np.concatenate([balls_r, np.asarray(acc_r)])
+        progress(f"iteration {len(rows)}: {len(balls_r)} balls (+{len(acc_r)}), {len(P)} candidates")
+    return balls_c, balls_r, scaffold, rows, diag_mode
+
+
+def _mesh_push(container, index, P, rho, gap, clr, away, rcap, tol, steps=6):
+    """Move candidates that are limited by the mesh wall away from it, keeping the better fit."""
+    best_p, best_r = P.copy(), rho.copy()
+    cur = P.copy()
+    for _ in range(steps):
+        wall_limited = clr < gap
+        if not wall_limited.any():
+            break
+        step = np.where(wall_limited, 0.5 * (np.minimum(gap, rcap) - clr), 0.0)
+        cur = cur + away * step[:, None]
+        clr, away = container.query(cur)
+        gap = index.gap(cur, rcap)
+        r2 = np.minimum(np.minimum(gap, clr), rcap) - tol
+        better = r2 > best_r
+        best_p[better] = cur[better]
+        best_r[better] = r2[better]
+    return best_p, best_r
+
+
+def _boundary_scaffold(container, h):
+    """Zero-radius start generators on the boundary of a box or cylinder, spacing about h."""
+    if isinstance(container, Box):
+        axes = [np.linspace(0, L, max(2, int(round(L / h)) + 1)) for L in container.hi]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        on = ((g <= 0) | (g >= container.hi)).any(axis=1)
+        return g[on]
+    R, H = container.cyl_radius, container.height
+    pts = []
+    zs = np.linspace(0, H, max(2, int(round(H / h)) + 1))
+    na = max(8, int(round(2 * np.pi * R / h)))
+    ang = np.arange(na) * 2 * np.pi / na
+    for z in zs:
+        pts.append(np.column_stack([R * np.cos(ang), R * np.sin(ang), np.full(na, z)]))
+    rr = np.arange(h, R, h)
+    for z in (0.0, H):
+        pts.append(np.array([[0, 0, z]]))
+        for ri in rr:
+            k = max(6, int(round(2 * np.pi * ri / h)))
+            a = np.arange(k) * 2 * np.pi / k
+            pts.append(np.column_stack([ri * np.cos(a), ri * np.sin(a), np.full(k, z)]))
+    return np.concatenate(pts)
+
+
+# ----------------------------------------------------------------------------------------------
+# public entry point
+
+
+def pack(
+    container: Box | Cylinder | MeshContainer,
+    *,
+    radius: float | None = None,
+    rmin: float | None = None,
+    rmax: float | None = None,
+    algorithm: Literal["V", "VE", "dense"] = "dense",
+    seed: int = 0,
+    max_balls: int = 10_000_000,
+    batch_ratio: float = 0.7,
+    scaffold_points: int = 3000,
+    quiet: bool = True,
+    histogram_bins: int = 20,
+) -> PackResult:
+    """Pack balls into ``container``.
+
+    Args:
+        container: a ``Box``, ``Cylinder`` or ``MeshContainer``.
+        radius: equal radii [length]; or ``rmin`` and ``rmax`` (default unbounded) for different radii.
+        algorithm: ``"V"``, ``"VE"`` or ``"dense"`` (see the module docstring).
+        seed: random seed (mesh scaffolding); the box and cylinder packings are deterministic.
+        max_balls: stop after this many balls.
+        batch_ratio: in batched iterations, accept candidates with radius >= ratio * the largest.
+        scaffold_points: number of surface generators for a mesh.
+        quiet: no progress line on stderr.
+
+    Returns:
+        PackResult with the packed balls and stats: count, volume_fraction, seconds, radius
+        histogram and per-iteration counts (found, outside, tested, accepted; thesis Fig. 7.2).
+
+    Raises:
+        ValueError: for bad radii, an unknown algorithm or a container smaller than a ball.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    if not isinstance(container, (Box, Cylinder, MeshContainer)):
+        raise ValueError(f"container must be a Box, Cylinder or MeshContainer, got {type(container).__name__}")
+    rmin, rmax = _check_radii(container, radius, rmin, rmax)
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    progress = _Progress(quiet, algorithm)
+    mode = "sequential"
+    if algorithm == "dense" and rmin == rmax and not isinstance(container, MeshContainer):
+        C, rows = _pack_lowest(container, rmin, progress, max_balls)
+        Rr = np.full(len(C), rmin)
+        scaffold = np.zeros((0, 3))
+    else:
+        C, Rr, scaffold, rows, mode = _pack_batched(
+            container, rmin, rmax, algorithm, rng, progress, max_balls, batch_ratio, scaffold_points
+        )
+    progress.done()
+    secs = time.perf_counter() - t0
+    vol = float((4.0 / 3.0) * np.pi * (Rr**3).sum())
+    if len(Rr):
+        lo, hi = float(Rr.min()), float(Rr.max())
+        counts, edges = np.histogram(Rr, bins=histogram_bins if hi > lo else 1, range=(lo, hi if hi > lo else lo + 1e-12))
+    else:
+        counts, edges = np.zeros(0, dtype=int), np.zeros(1)
+    stats = {
+        "container": container.describe(),
+        "algorithm": algorithm,
+        "radius": [rmin, rmax if math.isfinite(rmax) else None],
+        "seed": seed,
+        "count": int(len(Rr)),
+        "volume_fraction": vol / container.volume,
+        "ball_volume": vol,
+        "container_volume": container.volume,
+        "seconds": secs,
+        "scaffold_count": int(len(scaffold)),
+        "diagram_updates": mode,
+        "radius_histogram": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
+        "iterations": rows,
+    }
+    return PackResult(np.ascontiguousarray(C, dtype=np.float64), np.ascontiguousarray(Rr, dtype=np.float64), scaffold, stats)
