@@ -549,11 +549,12 @@ def find_nearest(
     active: wp.array(dtype=int),
     rmax: wp.float64,
     r_all: wp.float64,
+    ids: wp.array(dtype=int),
     nearest: wp.array(dtype=int),
     gap: wp.array(dtype=wp.float64),
 ):
-    """For each active ball the active ball of smallest gap |c_i - c_j| - r_i - r_j."""
-    i = wp.tid()
+    """For each active ball ``ids[tid]`` the active ball of smallest gap |c_i - c_j| - r_i - r_j."""
+    i = ids[wp.tid()]
     nearest[i] = -1
     if active[i] == 0:
         return
@@ -679,14 +680,16 @@ def seed_edges(
     active: wp.array(dtype=int),
     rmax: wp.float64,
     r_all: wp.float64,
+    ids: wp.array(dtype=int),
     nearest: wp.array(dtype=int),
     gap: wp.array(dtype=wp.float64),
     out_c: wp.array(dtype=int),
     out_p: wp.array(dtype=wp.vec3d),
     out_t: wp.array(dtype=wp.float64),
 ):
-    """For ball i and its nearest ball j: an empty sphere tangent to i, j and a third ball c."""
-    i = wp.tid()
+    """For ball i = ids[tid] and its nearest ball j: an empty sphere tangent to i, j and a third
+    ball c (outputs indexed by i)."""
+    i = ids[wp.tid()]
     out_c[i] = -1
     j = nearest[i]
     if j < 0:
@@ -841,7 +844,7 @@ def canonicalize_vertices(
     quads_out[i] = q
     p = p_in[i]
     t = t_in[i]
-    root_out[i] = 0
+    root_out[i] = -1
     p_out[i] = p
     t_out[i] = t
     for perm in range(4):
@@ -885,14 +888,25 @@ def canonicalize_vertices(
         if t2 != F64_INF:
             p2 = trisector_point(tri, t2, m2)
             d2 = wp.length(p2 - p) + wp.abs(t2 - t)
-        if d1 <= d2:
-            p_out[i] = p1
-            t_out[i] = t1
-            root_out[i] = 0
-        else:
-            p_out[i] = trisector_point(tri, t2, m2)
-            t_out[i] = t2
-            root_out[i] = 1
+        tt = t1
+        pq = p1
+        rt = 0
+        if d1 > d2:
+            tt = t2
+            pq = trisector_point(tri, t2, m2)
+            rt = 1
+        # the root must be admissible and tangent to all four balls
+        rmin4 = wp.min(wp.min(radii[q[0]], radii[q[1]]), wp.min(radii[q[2]], radii[q[3]]))
+        if not root_admissible(tri, tt, rmin4):
+            return
+        res = wp.float64(0.0)
+        for k in range(4):
+            res = wp.max(res, wp.abs(wp.length(pq - centers[q[k]]) - radii[q[k]] - tt))
+        if res > wp.float64(1.0e-7) * (wp.float64(1.0) + wp.abs(tt)):
+            return
+        p_out[i] = pq
+        t_out[i] = tt
+        root_out[i] = rt
         return
 
 
@@ -1098,3 +1112,38 @@ def edge_bezier_pieces(
     out_p[tid, 1] = P1
     out_p[tid, 2] = P2
     out_w[tid] = w
+
+
+@wp.kernel
+def vertices_entered(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    first_new: int,
+    vp: wp.array(dtype=wp.vec3d),
+    vt: wp.array(dtype=wp.float64),
+    entered: wp.array(dtype=int),
+):
+    """entered[v] = 1 when an active ball of index >= first_new enters the empty sphere of v."""
+    v = wp.tid()
+    P = vp[v]
+    t = vt[v]
+    R = t + rmax
+    entered[v] = 0
+    if R <= wp.float64(0.0):
+        return
+    lo = P - wp.vec3d(R, R, R) - g.lower
+    hi = P + wp.vec3d(R, R, R) - g.lower
+    for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+        for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+            for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                cell = (kk * g.ny + jj) * g.nx + ii
+                for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                    e = g.cell_balls[q]
+                    if e < first_new or active[e] == 0:
+                        continue
+                    if wp.length(centers[e] - P) - radii[e] < t - wp.float64(1.0e-12) * (wp.float64(1.0) + wp.abs(t)):
+                        entered[v] = 1
+                        return

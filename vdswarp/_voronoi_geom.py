@@ -65,7 +65,3 @@ def _edge_bezier(d, edges, max_radius, pieces):
     eid = np.repeat(ids, pieces)
     ok = w > 0
     return eid[ok], P[ok, 0], P[ok, 1], P[ok, 2], w[ok]
-
-
-def _update(d, new_centers, new_radii):
-    raise NotImplementedError

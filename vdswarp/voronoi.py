@@ -50,7 +50,7 @@ from .io import validate_balls
 _warp.init()
 from .kernels import apollonius as K  # noqa: E402
 
-__all__ = ["Diagram", "build"]
+__all__ = ["Diagram", "build", "insert"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -207,6 +207,10 @@ class Diagram:
             (edge_index (S,), P0 (S, 3), P1 (S, 3), P2 (S, 3), weight (S,)).
         """
         return _edge_bezier(self, edges, max_radius, pieces)
+
+    def insert(self, new_centers, new_radii) -> Diagram:
+        """Diagram with balls added (new indices follow the old ones); see :func:`insert`."""
+        return insert(self, new_centers, new_radii)
 
     def update(self, new_centers, *, new_radii=None) -> Diagram:
         """Diagram of the moved balls, repaired from this one (for small motions)."""
@@ -396,20 +400,26 @@ class _Builder:
         return qo.numpy().astype(np.int64), ro.numpy().astype(np.int64), po.numpy(), to.numpy()
 
     # -- seeds ---------------------------------------------------------------------------------
-    def seeds(self):
+    def seeds(self, seed_ids=None):
+        """Nearest-gap pairs of all balls, and seed edge points of the balls ``seed_ids``."""
         d = self.device
         n = self.n
+        all_ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
         nearest = wp.zeros(n, dtype=int, device=d)
         gap = wp.zeros(n, dtype=wp.float64, device=d)
-        _launch(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, nearest, gap], d)
-        out_c = wp.zeros(n, dtype=int, device=d)
+        _launch(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, all_ids, nearest, gap], d)
+        if seed_ids is None:
+            sid = all_ids
+        else:
+            sid = wp.array(np.asarray(seed_ids, dtype=np.int32), dtype=int, device=d)
+        out_c = wp.full(n, -1, dtype=int, device=d)
         out_p = wp.zeros(n, dtype=wp.vec3d, device=d)
         out_t = wp.zeros(n, dtype=wp.float64, device=d)
-        _launch(K.seed_edges, n, self.common() + [nearest, gap, out_c, out_p, out_t], d)
+        if len(sid):
+            _launch(K.seed_edges, len(sid), self.common() + [sid, nearest, gap, out_c, out_p, out_t], d)
         nb = nearest.numpy().astype(np.int64)
         cc = out_c.numpy().astype(np.int64)
-        ok = cc >= 0
-        i = np.nonzero(ok)[0]
+        i = np.nonzero(cc >= 0)[0]
         triples = np.column_stack([i, nb[i], cc[i]])
         p = out_p.numpy()[i]
         t = out_t.numpy()[i]
@@ -464,14 +474,48 @@ def _finish_empty(c, r, t_start, device):
     )
 
 
-def _trace_all(b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start) -> Diagram:
-    """Seed vertices (from seed edge points and/or prior vertices), then trace all edges."""
+def _triple_key(t3: np.ndarray, n: int) -> np.ndarray:
+    t3 = np.sort(t3, axis=1).astype(np.int64)
+    return (t3[:, 0] * n + t3[:, 1]) * n + t3[:, 2]
+
+
+def _trace_all(
+    b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None
+) -> Diagram:
+    """Seed vertices (from seed edge points and/or prior vertices), then trace all edges.
+
+    ``prior`` = (quads, p, t, queued (m, 4) bool): canonical vertices known to be in the diagram,
+    with the half-edges that need no tracing marked queued. ``kept_edges`` = rows (triple, i, j,
+    dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
+    triple gains a vertex with a new ball is traced again and its old edges are dropped.
+    """
     n = b.n
     table = _VertexTable(n)
     edge_rec = []  # (triple a,b,c as traced, v, w, dir)
     closed = []
     open_free = []
     rounds = 0
+    prior_ids = None
+    if prior is not None:
+        pq, pp, pt, pqueued = prior
+        pq, proot, pp, pt = b.canonical(pq, pp, pt)
+        if (proot < 0).any():
+            raise RuntimeError("internal: a kept vertex is no longer a tangent sphere")
+        prior_ids, _ = table.lookup_or_add(pq, proot, pp, pt, np.zeros(len(pq), bool))
+        table.queued[prior_ids] = pqueued
+        if kept_edges is not None and len(kept_edges):
+            ke = kept_edges.copy()
+            ke[:, 3] = prior_ids[ke[:, 3]]
+            ke[:, 4] = np.where(ke[:, 4] >= 0, prior_ids[np.maximum(ke[:, 4], 0)], -1)
+            edge_rec.append(ke)
+    touched = np.zeros(0, dtype=np.int64)
+    if first_new is not None and prior_ids is not None and len(prior_ids):
+        # kept half-edges by triple key, for re-tracing triples that gain a vertex with a new ball
+        pq4 = table.quads[prior_ids]
+        he_key = np.stack([_triple_key(np.delete(pq4, s, axis=1), n) for s in range(4)], axis=1)
+        he_order = np.argsort(he_key.ravel())
+        he_sorted = he_key.ravel()[he_order]
+        retraced = np.zeros(len(prior_ids) * 4, dtype=bool)
     # --- seed edge points -> vertices
     if len(seed_triples):
         m = len(seed_triples)
@@ -490,12 +534,28 @@ def _trace_all(b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_s
         hit = e >= 0
         q = np.column_stack([seed_triples[hit], e[hit]])
         qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
-        table.lookup_or_add(qc, root, pc, tc, (f[hit] & 1) != 0)
-    if prior is not None:
-        qc, root, pc, tc = b.canonical(*prior)
-        table.lookup_or_add(qc, root, pc, tc, np.zeros(len(qc), dtype=bool))
+        table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
     # --- frontier rounds
+    nv_before = len(table.t)
     while True:
+        if first_new is not None and prior_ids is not None and len(prior_ids):
+            newv = np.arange(nv_before, len(table.t))
+            nv_before = len(table.t)
+            q4 = table.quads[newv]
+            isnew = q4 >= first_new
+            one = isnew.sum(axis=1) == 1
+            if one.any():
+                q1 = q4[one]
+                sub = q1[~isnew[one]].reshape(-1, 3)
+                tk = np.unique(_triple_key(sub, n))
+                touched = np.union1d(touched, tk)
+                lo_i = np.searchsorted(he_sorted, tk, side="left")
+                hi_i = np.searchsorted(he_sorted, tk, side="right")
+                sel = np.concatenate([he_order[a:c] for a, c in zip(lo_i, hi_i)]) if len(tk) else []
+                sel = np.asarray(sel, dtype=np.int64)
+                sel = sel[~retraced[sel]]
+                retraced[sel] = True
+                table.queued[prior_ids[sel // 4], sel % 4] = False
         vq, slot = np.nonzero(~table.queued)
         if len(vq) == 0:
             break
@@ -510,7 +570,7 @@ def _trace_all(b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_s
         hit = e >= 0
         q = np.column_stack([triples[hit], e[hit]])
         qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
-        ids, _ = table.lookup_or_add(qc, root, pc, tc, (f[hit] & 1) != 0)
+        ids, _ = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
         # the arc is also the edge of w that leaves out e: mark it traced
         eslot = np.argmax(qc == e[hit][:, None], axis=1)
         table.queued[ids, eslot] = True
@@ -518,6 +578,11 @@ def _trace_all(b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_s
         w[hit] = ids
         edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
     b.rounds = rounds
+    if len(touched) and edge_rec:
+        # old edges of re-traced triples are replaced by the traced ones
+        ke = edge_rec[0]
+        drop = np.isin(_triple_key(ke[:, :3], n), touched)
+        edge_rec[0] = ke[~drop]
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start)
 
 
@@ -650,13 +715,114 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         device=b.device,
     )
     d.stats = {"rounds": getattr(b, "rounds", 0)}
-    d._builder_hidden = b.hidden_by
     return d
 
 
 # the remaining helpers (edge geometry, update) live in _voronoi_geom to keep this module short
-from ._voronoi_geom import (  # noqa: E402
-    _edge_bezier,
-    _edge_points_at_radius,
-    _update,
-)
+from ._voronoi_geom import _edge_bezier, _edge_points_at_radius  # noqa: E402
+
+
+def _half_edges(d: Diagram) -> np.ndarray:
+    """(V, 4) far vertex of each half-edge (vertex, left-out slot): -1 unbounded, -2 none known."""
+    V = len(d.vertex_radii)
+    he = np.full((V, 4), -2, dtype=np.int64)
+    if V == 0 or len(d.edge_balls) == 0:
+        return he
+    for end in (0, 1):
+        v = d.edge_vertices[:, end]
+        w = d.edge_vertices[:, 1 - end]
+        ok = v >= 0
+        vb = d.vertex_balls[v[ok]]
+        inT = (vb[:, :, None] == d.edge_balls[ok][:, None, :]).any(axis=2)
+        slot = np.argmin(inT, axis=1)
+        he[v[ok], slot] = w[ok]
+    return he
+
+
+def insert(d: Diagram, new_centers, new_radii) -> Diagram:
+    """The diagram with balls added (indices ``n .. n + m - 1``), repaired locally.
+
+    Vertices whose empty sphere a new ball enters are removed; the kept vertices seed the tracing,
+    which re-traces only the half-edges that lost their far vertex, went to infinity, or lie on a
+    triple that gains a vertex with a new ball; the new balls get seeds of their own. Equal to
+    ``build`` of the union (tested).
+    """
+    nc, nr = validate_balls(new_centers, new_radii, source="insert")
+    t_start = time.perf_counter()
+    c = np.concatenate([d.centers, nc])
+    r = np.concatenate([d.radii, nr])
+    n0 = d.num_balls
+    if len(nr) == 0:
+        return d
+    if n0 == 0 or len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
+        return build(c, r, device=d.device)
+    b = _Builder(c, r, d.device)
+    hid = b.hidden_by >= 0
+    V = len(d.vertex_radii)
+    entered = wp.zeros(V, dtype=int, device=b.device)
+    _launch(
+        K.vertices_entered,
+        V,
+        [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, n0,
+         wp.array(d.vertex_centers, dtype=wp.vec3d, device=b.device),
+         wp.array(d.vertex_radii, dtype=wp.float64, device=b.device), entered],
+        b.device,
+    )
+    removed = (entered.numpy() != 0) | hid[d.vertex_balls].any(axis=1)
+    kept = ~removed
+    he = _half_edges(d)
+    far_ok = np.where(he >= 0, kept[np.maximum(he, 0)], False)
+    queued = far_ok[kept]
+    newid = np.cumsum(kept) - 1
+    # edges with both ends kept stay (unless their triple is re-traced)
+    ev = d.edge_vertices
+    both = (ev[:, 0] >= 0) & (ev[:, 1] >= 0)
+    keep_e = both & kept[np.maximum(ev[:, 0], 0)] & kept[np.maximum(ev[:, 1], 0)]
+    kept_edges = np.column_stack(
+        [d.edge_balls[keep_e], newid[ev[keep_e, 0]], newid[ev[keep_e, 1]], d.edge_dirs[keep_e].astype(np.int64)]
+    )
+    # seeds: new balls, balls of vertex-less edges, old balls left without a kept vertex
+    has_v = np.zeros(len(r), dtype=bool)
+    has_v[d.vertex_balls[kept].ravel()] = True
+    vl = np.concatenate([d.closed_edges.ravel(), d.edge_balls[(ev[:, 0] < 0) & (ev[:, 1] < 0)].ravel()])
+    seed_mask = ~has_v
+    seed_mask[vl.astype(np.int64)] = True
+    seed_mask[n0:] = True
+    seed_mask &= ~hid
+    seed_pairs, st, sp, stt = b.seeds(np.nonzero(seed_mask)[0])
+    prior = (d.vertex_balls[kept], d.vertex_centers[kept], d.vertex_radii[kept], queued)
+    return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start, kept_edges=kept_edges, first_new=n0)
+
+
+def _update(d: Diagram, new_centers, new_radii) -> Diagram:
+    """Diagram of moved balls: the old vertices, re-solved at the new positions and still empty,
+    seed the tracing (no seed search for balls that keep a vertex); every edge is re-traced from
+    them, so the result is exactly that of ``build``."""
+    r = d.radii if new_radii is None else new_radii
+    c, r = validate_balls(new_centers, r, source="update")
+    if c.shape != d.centers.shape:
+        raise ValueError(f"update: new_centers has shape {c.shape}, the diagram has {d.centers.shape}")
+    t_start = time.perf_counter()
+    if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
+        return build(c, r, device=d.device)
+    b = _Builder(c, r, d.device)
+    hid = b.hidden_by >= 0
+    quads = d.vertex_balls[~hid[d.vertex_balls].any(axis=1)]
+    pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[~hid[d.vertex_balls].any(axis=1)],
+                                    d.vertex_radii[~hid[d.vertex_balls].any(axis=1)])
+    V = len(pq)
+    entered = wp.zeros(V, dtype=int, device=b.device)
+    _launch(
+        K.vertices_entered,
+        V,
+        [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
+         wp.array(pp, dtype=wp.vec3d, device=b.device), wp.array(pt, dtype=wp.float64, device=b.device), entered],
+        b.device,
+    )
+    # the tangency must still hold after re-solving (a root can vanish when balls move)
+    ok = (entered.numpy() == 0) & (proot >= 0)
+    has_v = np.zeros(len(r), dtype=bool)
+    has_v[pq[ok].ravel()] = True
+    seed_pairs, st, sp, stt = b.seeds(np.nonzero(~has_v & ~hid)[0])
+    prior = (pq[ok], pp[ok], pt[ok], np.zeros((int(ok.sum()), 4), dtype=bool))
+    return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start)
