@@ -28,7 +28,7 @@ def hidden_mask(c, r):
 
 
 def tangent_spheres(c, r, q):
-    """All tangent spheres of quadruples q (m, 4): list of (row, p (3,), t)."""
+    """All tangent spheres of quadruples q (m, 4): (row (k,), centre (k, 3), radius (k,))."""
     ci = c[q[:, 0]]
     ri = r[q[:, 0]]
     A = 2.0 * (c[q[:, 1:]] - ci[:, None])  # (m, 3, 3)
@@ -37,9 +37,9 @@ def tangent_spheres(c, r, q):
     det = np.linalg.det(A)
     scale = np.prod(np.linalg.norm(A, axis=2), axis=1)
     ok = np.abs(det) > 1e-10 * scale
-    out = []
+    rows, P, T = [], [], []
     if not ok.any():
-        return out
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0)
     idx = np.nonzero(ok)[0]
     u = np.linalg.solve(A[idx], b[idx][..., None])[..., 0]
     w = np.linalg.solve(A[idx], dv[idx][..., None])[..., 0]
@@ -48,18 +48,19 @@ def tangent_spheres(c, r, q):
     a2 = np.sum(w * w, axis=1) - 1.0
     a1 = -2.0 * np.sum(x * w, axis=1) - 2.0 * ri[idx]
     a0 = np.sum(x * x, axis=1) - ri[idx] ** 2
-    for k, row in enumerate(idx):
-        roots = np.roots([a2[k], a1[k], a0[k]]) if abs(a2[k]) > 1e-14 else (
-            [-a0[k] / a1[k]] if a1[k] != 0 else [])
-        for t in np.atleast_1d(roots):
-            if abs(np.imag(t)) > 1e-9 * (1 + abs(t)):
-                continue
-            t = float(np.real(t))
-            if t + r[q[row]].min() < -1e-9:
-                continue
-            p = u[k] - t * w[k]
-            out.append((row, p, t))
-    return out
+    lin = np.abs(a2) <= 1e-14 * (np.abs(a1) + np.abs(a0) + 1e-300)
+    disc = a1 * a1 - 4.0 * a2 * a0
+    rmin = r[q[idx]].min(axis=1)
+    for sign in (-1.0, 1.0):
+        with np.errstate(all="ignore"):
+            t = np.where(lin, -a0 / a1, (-a1 + sign * np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a2))
+        ok_t = np.isfinite(t) & (lin | (disc >= -1e-12 * a1 * a1)) & (t + rmin >= -1e-9)
+        if sign > 0:
+            ok_t &= ~lin & (disc > 0)  # a double root is reported once
+        rows.append(idx[ok_t])
+        P.append(u[ok_t] - t[ok_t, None] * w[ok_t])
+        T.append(t[ok_t])
+    return np.concatenate(rows), np.concatenate(P), np.concatenate(T)
 
 
 def brute_vertices(c, r, tol=1e-9):
@@ -71,15 +72,14 @@ def brute_vertices(c, r, tol=1e-9):
     if len(vis) < 4:
         return np.zeros((0, 4), int), np.zeros((0, 3)), np.zeros(0)
     q = np.array(list(itertools.combinations(vis, 4)))
-    res = []
-    for row, p, t in tangent_spheres(c, r, q):
-        f = np.linalg.norm(c[vis] - p, axis=1) - r[vis] - t
-        if f.min() >= -tol * (1.0 + abs(t)):
-            # tangency check (guards against round-off in near-singular systems)
-            g = np.abs(np.linalg.norm(c[q[row]] - p, axis=1) - r[q[row]] - t)
-            if g.max() < 1e-7 * (1 + abs(t)):
-                res.append((tuple(q[row]), p, t))
-    if not res:
-        return np.zeros((0, 4), int), np.zeros((0, 3)), np.zeros(0)
-    res.sort(key=lambda x: (x[0], x[2]))
-    return (np.array([x[0] for x in res]), np.array([x[1] for x in res]), np.array([x[2] for x in res]))
+    rows, P, T = tangent_spheres(c, r, q)
+    keep = np.zeros(len(T), dtype=bool)
+    for s in range(0, len(T), 4096):
+        sl = slice(s, s + 4096)
+        f = np.linalg.norm(c[vis][None] - P[sl, None], axis=2) - r[vis][None] - T[sl, None]
+        empty = f.min(axis=1) >= -tol * (1.0 + np.abs(T[sl]))
+        g = np.abs(np.linalg.norm(c[q[rows[sl]]] - P[sl, None], axis=2) - r[q[rows[sl]]] - T[sl, None])
+        keep[sl] = empty & (g.max(axis=1) < 1e-7 * (1 + np.abs(T[sl])))
+    qq, pp, tt = q[rows[keep]], P[keep], T[keep]
+    order = np.lexsort((tt, qq[:, 3], qq[:, 2], qq[:, 1], qq[:, 0]))
+    return qq[order], pp[order], tt[order]

@@ -1,0 +1,260 @@
+"""The Voronoi diagram of balls against independent oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from oracle import brute_vertices, hidden_mask
+
+from vdswarp import voronoi
+from vdswarp.io import read_balls
+
+
+def random_set(rng, n, regime):
+    if regime == "overlapping":
+        side = (n / 0.125) ** (1 / 3)
+        return rng.uniform(0, side, (n, 3)), rng.uniform(0.5, 1.5, n)
+    if regime == "ratio20":
+        side = (n / 0.05) ** (1 / 3)
+        return rng.uniform(0, side, (n, 3)), rng.uniform(0.1, 2.0, n)
+    # non-overlapping: rejection sampling
+    side = (n / 0.05) ** (1 / 3)
+    c, r = [], []
+    while len(c) < n:
+        p = rng.uniform(0, side, 3)
+        s = rng.uniform(0.3, 1.2)
+        if all(np.linalg.norm(p - q) >= s + t for q, t in zip(c, r)):
+            c.append(p)
+            r.append(s)
+    return np.array(c), np.array(r)
+
+
+def assert_same_vertices(d, c, r):
+    q, p, t = brute_vertices(c, r)
+    assert d.vertex_balls.shape == q.shape, (len(d.vertex_radii), len(t))
+    np.testing.assert_array_equal(d.vertex_balls, q)
+    np.testing.assert_allclose(d.vertex_radii, t, atol=1e-7, rtol=1e-7)
+    np.testing.assert_allclose(d.vertex_centers, p, atol=1e-7 * (1 + np.abs(p).max(initial=0.0)))
+    np.testing.assert_array_equal(d.hidden, hidden_mask(c, r))
+
+
+REGIMES = ["overlapping", "nonoverlapping", "ratio20"]
+
+
+@pytest.mark.parametrize("regime", REGIMES)
+def test_random_sets_match_brute_force(regime):
+    rng = np.random.default_rng({"overlapping": 1, "nonoverlapping": 2, "ratio20": 3}[regime])
+    for k in range(84):
+        n = 40 if k % 21 == 0 else int(rng.integers(5, 25))
+        c, r = random_set(rng, n, regime)
+        d = voronoi.build(c, r)
+        assert_same_vertices(d, c, r)
+
+
+def test_equal_radii_give_delaunay_tetrahedra():
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        n = 25
+        c = rng.uniform(0, 6, (n, 3))
+        r = np.full(n, 0.4)
+        d = voronoi.build(c, r)
+        # independent: circumcentres of the quadruples, empty circumsphere over all centres
+        import itertools
+
+        tets = []
+        for quad in itertools.combinations(range(n), 4):
+            P = c[list(quad)]
+            A = 2 * (P[1:] - P[0])
+            bb = (P[1:] ** 2).sum(1) - (P[0] ** 2).sum()
+            if abs(np.linalg.det(A)) < 1e-12:
+                continue
+            x = np.linalg.solve(A, bb)
+            R = np.linalg.norm(x - P[0])
+            if (np.linalg.norm(c - x, axis=1) >= R - 1e-9).all():
+                tets.append(quad)
+        assert sorted(tets) == sorted(map(tuple, d.vertex_balls))
+        # vertex centre = circumcentre, radius = circumradius - r
+        P = c[d.vertex_balls]
+        R = np.linalg.norm(P - d.vertex_centers[:, None], axis=2)
+        np.testing.assert_allclose(R - 0.4, np.repeat(d.vertex_radii[:, None], 4, 1), atol=1e-9)
+
+
+def test_voronota_reference_gfp(shared):
+    c, r = read_balls(shared / "data/balls/voronota_1ema_gfp.xyzr")
+    ref = np.loadtxt(shared / "data/balls/voronota_1ema_gfp_reference_vertices.txt")
+    d = voronoi.build(c, r)
+    q = ref[:, :4].astype(np.int64)
+    assert d.vertex_balls.shape == q.shape
+    np.testing.assert_array_equal(d.vertex_balls, q)
+    np.testing.assert_allclose(d.vertex_centers, ref[:, 4:7], atol=1e-6)
+    np.testing.assert_allclose(d.vertex_radii, ref[:, 7], atol=1e-6)
+
+
+def lattice(k, kind):
+    g = np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    if kind == "fcc":
+        g = np.concatenate([g, g + [0.5, 0.5, 0], g + [0.5, 0, 0.5], g + [0, 0.5, 0.5]])
+    return g
+
+
+def test_cubic_lattice_degenerate_vertices():
+    k = 4
+    c = lattice(k, "cubic")
+    d = voronoi.build(c, np.full(len(c), 0.3))
+    # one vertex per cube centre, reported once with its 8 generators
+    expect = np.stack(np.meshgrid(*[np.arange(k - 1) + 0.5] * 3, indexing="ij"), -1).reshape(-1, 3)
+    assert len(d.vertex_radii) == len(expect)
+    got = d.vertex_centers[np.lexsort(d.vertex_centers.T[::-1])]
+    np.testing.assert_allclose(got, expect[np.lexsort(expect.T[::-1])], atol=1e-9)
+    assert (d.vertex_degree == 8).all()
+    np.testing.assert_allclose(d.vertex_radii, np.sqrt(3) / 2 - 0.3, atol=1e-9)
+    for v in range(len(d.vertex_radii)):
+        gens = d.vertex_generators(v)
+        dist = np.linalg.norm(c[gens] - d.vertex_centers[v], axis=1)
+        np.testing.assert_allclose(dist, np.sqrt(3) / 2, atol=1e-9)
+    # never loses a neighbour: every axis neighbour (shared square face) is a neighbour
+    for i in range(len(c)):
+        nb = set(d.neighbors(i))
+        for j in range(len(c)):
+            if abs(np.linalg.norm(c[i] - c[j]) - 1.0) < 1e-9:
+                assert j in nb
+
+
+def test_fcc_lattice_holes():
+    c = lattice(3, "fcc")
+    d = voronoi.build(c, np.full(len(c), 0.2))
+    inner = np.all((d.vertex_centers > 0.6) & (d.vertex_centers < 1.9), axis=1)
+    deg = d.vertex_degree[inner]
+    # interior: octahedral holes (6 balls, radius 1/2 - r) and tetrahedral holes (4, sqrt(3)/4 - r)
+    assert set(np.unique(deg)) == {4, 6}
+    np.testing.assert_allclose(d.vertex_radii[inner][deg == 6], 0.5 - 0.2, atol=1e-9)
+    np.testing.assert_allclose(d.vertex_radii[inner][deg == 4], np.sqrt(3) / 4 - 0.2, atol=1e-9)
+    # every interior ball has its 12 nearest neighbours
+    for i in range(len(c)):
+        if np.all((c[i] > 0.9) & (c[i] < 1.6)):
+            near = np.nonzero(np.abs(np.linalg.norm(c - c[i], axis=1) - np.sqrt(0.5)) < 1e-9)[0]
+            assert len(near) == 12
+            assert set(near) <= set(d.neighbors(i))
+
+
+def test_coplanar_centres():
+    rng = np.random.default_rng(3)
+    c = np.column_stack([rng.uniform(0, 5, (20, 2)), np.zeros(20)])
+    r = rng.uniform(0.3, 0.8, 20)
+    d = voronoi.build(c, r)
+    assert len(d.vertex_radii) > 0
+    # each vertex is an empty tangent sphere; they come in mirror pairs about z = 0
+    f = np.linalg.norm(c[None] - d.vertex_centers[:, None], axis=2) - r[None] - d.vertex_radii[:, None]
+    assert f.min() > -1e-9
+    np.testing.assert_allclose(np.take_along_axis(f, d.vertex_balls, 1), 0, atol=1e-9)
+    key = lambda p, t: tuple(np.round(np.r_[p[:2], abs(p[2]), t], 7))  # noqa: E731
+    ups = sorted(key(p, t) for p, t in zip(d.vertex_centers, d.vertex_radii) if p[2] > 1e-9)
+    downs = sorted(key(p, t) for p, t in zip(d.vertex_centers, d.vertex_radii) if p[2] < -1e-9)
+    assert ups == downs
+
+
+def test_duplicate_and_hidden_balls():
+    rng = np.random.default_rng(5)
+    c, r = random_set(rng, 20, "overlapping")
+    base = voronoi.build(c, r)
+    # a duplicate of ball 3 and a ball inside ball 7
+    c2 = np.concatenate([c, c[3:4], c[7:8] + 0.1 * r[7]])
+    r2 = np.concatenate([r, r[3:4], [0.5 * r[7]]])
+    d = voronoi.build(c2, r2)
+    assert d.hidden_by[20] == 3 and d.hidden_by[21] == 7
+    np.testing.assert_array_equal(d.vertex_balls, base.vertex_balls)
+    assert len(d.neighbors(20)) == 0 and len(d.neighbors(21)) == 0
+    np.testing.assert_array_equal(d.faces, base.faces)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3])
+def test_trivial_diagrams(n):
+    c = np.array([[0, 0, 0], [3, 0, 0], [0, 3, 0]], float)[:n]
+    r = np.array([1.0, 0.5, 0.7])[:n]
+    d = voronoi.build(c, r)
+    assert len(d.vertex_radii) == 0
+    assert len(d.faces) == {0: 0, 1: 0, 2: 1, 3: 3}[n]
+    if n == 3:
+        assert len(d.edge_balls) + len(d.closed_edges) == 1
+        np.testing.assert_array_equal(d.edge_vertices, [[-1, -1]])
+
+
+def test_vertexless_cells_have_neighbours():
+    rng = np.random.default_rng(11)
+    found = 0
+    for _ in range(30):
+        c, r = random_set(rng, 30, "ratio20")
+        d = voronoi.build(c, r)
+        for i in d.vertexless_balls:
+            found += 1
+            assert len(d.neighbors(i)) >= 1
+            q, _, _ = brute_vertices(c, r)
+            assert not (q == i).any()
+    assert found > 0
+
+
+def test_neighbors_csr_is_symmetric_and_contains_vertex_pairs():
+    rng = np.random.default_rng(9)
+    c, r = random_set(rng, 300, "overlapping")
+    d = voronoi.build(c, r)
+    F = {tuple(f) for f in d.faces}
+    for q in d.vertex_balls:
+        for a in range(4):
+            for b in range(a + 1, 4):
+                assert (q[a], q[b]) in F
+    for i in range(d.num_balls):
+        for j in d.neighbors(i):
+            assert i in d.neighbors(j)
+
+
+def test_insert_equals_build():
+    rng = np.random.default_rng(4)
+    c, r = random_set(rng, 400, "overlapping")
+    d0 = voronoi.build(c[:-7], r[:-7])
+    d1 = d0.insert(c[-7:], r[-7:])
+    d2 = voronoi.build(c, r)
+    np.testing.assert_array_equal(d1.vertex_balls, d2.vertex_balls)
+    np.testing.assert_allclose(d1.vertex_centers, d2.vertex_centers, atol=1e-9)
+    np.testing.assert_array_equal(d1.faces, d2.faces)
+    np.testing.assert_array_equal(d1.edge_balls, d2.edge_balls)
+
+
+def test_update_equals_build():
+    rng = np.random.default_rng(6)
+    c, r = random_set(rng, 400, "overlapping")
+    d0 = voronoi.build(c, r)
+    step = rng.normal(size=c.shape)
+    step *= (0.05 * r / np.linalg.norm(step, axis=1))[:, None]
+    d1 = d0.update(c + step)
+    d2 = voronoi.build(c + step, r)
+    np.testing.assert_array_equal(d1.vertex_balls, d2.vertex_balls)
+    np.testing.assert_allclose(d1.vertex_radii, d2.vertex_radii, atol=1e-9)
+    np.testing.assert_array_equal(d1.faces, d2.faces)
+
+
+def test_edge_points_at_radius_are_empty_tangent_spheres():
+    rng = np.random.default_rng(8)
+    c, r = random_set(rng, 150, "overlapping")
+    d = voronoi.build(c, r)
+    triples = np.concatenate([d.edge_balls, d.closed_edges])
+    for rad in (0.2, 0.8, 2.0):
+        e, p = d.edge_points_at_radius(rad)
+        assert len(e) > 0
+        f = np.linalg.norm(c[None] - p[:, None], axis=2) - r[None] - rad
+        np.testing.assert_allclose(np.take_along_axis(f, triples[e], 1), 0, atol=1e-9)
+        f[:, d.hidden] = np.inf
+        np.put_along_axis(f, triples[e], np.inf, 1)
+        assert f.min() > -1e-9
+
+
+def test_edge_bezier_lies_on_trisector():
+    rng = np.random.default_rng(10)
+    c, r = random_set(rng, 100, "overlapping")
+    d = voronoi.build(c, r)
+    eid, P0, P1, P2, w = d.edge_bezier(pieces=3)
+    triples = np.concatenate([d.edge_balls, d.closed_edges])[eid]
+    for s in (0.0, 0.3, 0.5, 0.9):
+        num = (1 - s) ** 2 * P0 + (2 * s * (1 - s) * w)[:, None] * P1 + s**2 * P2
+        X = num / ((1 - s) ** 2 + 2 * s * (1 - s) * w + s**2)[:, None]
+        dist = np.linalg.norm(c[triples] - X[:, None], axis=2) - r[triples]
+        assert np.abs(dist.max(1) - dist.min(1)).max() < 1e-6

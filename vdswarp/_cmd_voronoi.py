@@ -1,0 +1,101 @@
+"""``vdswarp voronoi``: the Voronoi diagram of a ball set, summary and files."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "voronoi",
+        help="compute the Voronoi diagram of balls",
+        description=(
+            "Compute the (additively weighted) Voronoi diagram of balls and print a one-line summary. "
+            "BALLS is an XYZR text file ('x y z r' per line, '#' comments) or an .npz with 'centers' and "
+            "'radii'. Without BALLS, --random N generates N random overlapping balls."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("balls", nargs="?", help="ball file (.xyzr text or .npz)")
+    p.add_argument("--random", type=int, metavar="N", help="use N random balls (r in [0.5, 1.5], 0.125 per unit volume)")
+    p.add_argument("--seed", type=int, default=0, help="random seed for --random")
+    p.add_argument("--vertices", metavar="OUT.txt", help="write vertices 'i j k l x y z R' (Voronota's layout)")
+    p.add_argument("--neighbors", metavar="OUT.txt", help="write neighbour pairs 'i j' (i < j), one per line")
+    p.add_argument("--output", metavar="OUT.npz", help="write every array of the diagram to an .npz")
+    p.add_argument("--device", default="cpu", help="Warp device for the kernels (cpu, cuda:0)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=run)
+
+
+def random_balls(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """n random balls: radii uniform in [0.5, 1.5], centres uniform in a cube with 0.125 balls per unit volume."""
+    rng = np.random.default_rng(seed)
+    side = (n / 0.125) ** (1.0 / 3.0)
+    return rng.uniform(0.0, side, (n, 3)), rng.uniform(0.5, 1.5, n)
+
+
+def vertices_text(d) -> str:
+    """Vertices as 'i j k l x y z R' lines, sorted by quadruple then R (degenerate vertices: the
+    four smallest generator indices)."""
+    rows = [
+        f"{q[0]} {q[1]} {q[2]} {q[3]} {p[0]:.15f} {p[1]:.15f} {p[2]:.15f} {t:.15f}"
+        for q, p, t in zip(d.vertex_balls, d.vertex_centers, d.vertex_radii)
+    ]
+    return "\n".join(rows) + ("\n" if rows else "")
+
+
+def run(args) -> int:
+    from .cli import UserError
+    from .io import atomic_path, atomic_write, read_balls
+
+    if args.balls and args.random is not None:
+        raise UserError("give either BALLS or --random N, not both")
+    if args.balls:
+        centers, radii = read_balls(args.balls)
+    elif args.random is not None:
+        if args.random < 0:
+            raise UserError(f"--random must be >= 0, got {args.random}")
+        centers, radii = random_balls(args.random, args.seed)
+    else:
+        raise UserError("no balls: give a BALLS file or --random N (see vdswarp voronoi --help)")
+    from . import voronoi
+
+    t0 = time.perf_counter()
+    d = voronoi.build(centers, radii, device=args.device)
+    seconds = time.perf_counter() - t0
+    if args.vertices:
+        atomic_write(args.vertices, vertices_text(d))
+    if args.neighbors:
+        f = d.faces
+        atomic_write(args.neighbors, "".join(f"{i} {j}\n" for i, j in f))
+    if args.output:
+        with atomic_path(args.output) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    centers=d.centers,
+                    radii=d.radii,
+                    hidden_by=d.hidden_by,
+                    vertex_balls=d.vertex_balls,
+                    vertex_centers=d.vertex_centers,
+                    vertex_radii=d.vertex_radii,
+                    vertex_degree=d.vertex_degree,
+                    vertex_gen_offsets=d.vertex_gen_offsets,
+                    vertex_gen_indices=d.vertex_gen_indices,
+                    edge_balls=d.edge_balls,
+                    edge_vertices=d.edge_vertices,
+                    edge_dirs=d.edge_dirs,
+                    closed_edges=d.closed_edges,
+                    neighbor_offsets=d.neighbor_offsets,
+                    neighbor_indices=d.neighbor_indices,
+                )
+    if not args.quiet:
+        print(
+            f"balls {d.num_balls}, vertices {len(d.vertex_radii)}, edges {len(d.edge_balls) + len(d.closed_edges)}"
+            f" ({len(d.closed_edges)} closed), faces {len(d.faces)}, hidden {int(d.hidden.sum())},"
+            f" vertex-less cells {len(d.vertexless_balls)}, {seconds:.3f} s"
+        )
+    return 0
