@@ -261,6 +261,98 @@ def cell_coord(g: BallGrid, x: wp.float64, n: int) -> int:
 
 
 @wp.func
+def box_dist2(lo: wp.vec3d, hi: wp.vec3d, p: wp.vec3d) -> wp.float64:
+    """Squared distance from p to the box [lo, hi]."""
+    zero = wp.float64(0.0)
+    dx = wp.max(wp.max(lo[0] - p[0], p[0] - hi[0]), zero)
+    dy = wp.max(wp.max(lo[1] - p[1], p[1] - hi[1]), zero)
+    dz = wp.max(wp.max(lo[2] - p[2], p[2] - hi[2]), zero)
+    return dx * dx + dy * dy + dz * dz
+
+
+@wp.func
+def ball_lo(S: wp.vec4d) -> wp.vec3d:
+    return wp.vec3d(S[0] - S[3], S[1] - S[3], S[2] - S[3])
+
+
+@wp.func
+def ball_hi(S: wp.vec4d) -> wp.vec3d:
+    return wp.vec3d(S[0] + S[3], S[1] + S[3], S[2] + S[3])
+
+
+@wp.func
+def cell_near(lo: wp.vec3d, hi: wp.vec3d, S: wp.vec4d, rmax: wp.float64) -> bool:
+    l = S[3] + rmax
+    return box_dist2(lo, hi, wp.vec3d(S[0], S[1], S[2])) <= l * l
+
+
+@wp.func
+def in_ball(S: wp.vec4d, E: wp.vec3d, re: wp.float64) -> bool:
+    d = E - wp.vec3d(S[0], S[1], S[2])
+    l = S[3] + re
+    return wp.dot(d, d) < l * l
+
+
+@wp.func
+def inflate(P: wp.vec4d, rmax: wp.float64) -> wp.vec4d:
+    return wp.vec4d(P[0], P[1], P[2], P[3] * wp.float64(1.0 + 1.0e-9) + wp.float64(1.0e-9) * rmax)
+
+
+@wp.func
+def covered(P: wp.vec4d, S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d) -> bool:
+    """Ball P inside one of the balls S0..S3."""
+    pc = wp.vec3d(P[0], P[1], P[2])
+    if wp.length(pc - wp.vec3d(S0[0], S0[1], S0[2])) + P[3] <= S0[3]:
+        return True
+    if wp.length(pc - wp.vec3d(S1[0], S1[1], S1[2])) + P[3] <= S1[3]:
+        return True
+    if wp.length(pc - wp.vec3d(S2[0], S2[1], S2[2])) + P[3] <= S2[3]:
+        return True
+    if wp.length(pc - wp.vec3d(S3[0], S3[1], S3[2])) + P[3] <= S3[3]:
+        return True
+    return False
+
+
+@wp.func
+def piece_ranges(
+    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, k: int,
+    t0: wp.float64, mu0: wp.float64, t1: wp.float64, mu1: wp.float64,
+) -> wp.vec4d:
+    """Ranges (t_lo, t_hi, mu_lo, mu_hi) on piece k of 4 of the arc from s0, delta along dir."""
+    q = wp.float64(0.25)
+    sa = s0 + dir * delta * q * wp.float64(k)
+    sb = s0 + dir * delta * q * wp.float64(k + 1)
+    ta = trisector_t_at(tri, sa)
+    ma = trisector_mu_at(tri, sa)
+    tb = trisector_t_at(tri, sb)
+    mb = trisector_mu_at(tri, sb)
+    # exact end values where known
+    if k == 0:
+        ta = t0
+        ma = mu0
+    if k == 3:
+        tb = t1
+        mb = mu1
+    return range_on_arc(tri, sa, dir, delta * q, ta, tb, ma, mb)
+
+
+@wp.func
+def piece_bound(
+    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, k: int,
+    t0: wp.float64, mu0: wp.float64, t1: wp.float64, mu1: wp.float64,
+) -> wp.vec4d:
+    return arc_bound(tri, piece_ranges(tri, s0, dir, delta, k, t0, mu0, t1, mu1))
+
+
+@wp.func
+def piece_thi(
+    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, k: int,
+    t0: wp.float64, mu0: wp.float64, t1: wp.float64, mu1: wp.float64,
+) -> wp.float64:
+    return piece_ranges(tri, s0, dir, delta, k, t0, mu0, t1, mu1)[1]
+
+
+@wp.func
 def cover_radius(g: BallGrid, X: wp.vec3d) -> wp.float64:
     """Distance from X to the farthest corner of the grid's box (all centres lie in it)."""
     lo = g.lower
@@ -275,6 +367,8 @@ def cover_radius(g: BallGrid, X: wp.vec3d) -> wp.float64:
 
 @wp.struct
 class TraceResult:
+    nsolve: int  # tangent-sphere solves done (work counter)
+    niter: int  # search rounds
     e: int  # ball met (-1: none)
     t: wp.float64
     mu: wp.float64
@@ -325,6 +419,66 @@ def arc_bound(tri: Trisector, rg: wp.vec4d) -> wp.vec4d:
 
 
 @wp.func
+def corner_table(tri: Trisector, A: wp.vec3d, ra: wp.float64, R: wp.vec4d) -> wp.mat44d:
+    """Rows (x, y, z, t) of the corners of the (t, mu) rectangle R."""
+    m = wp.mat44d()
+    for k in range(4):
+        tc = R[0]
+        if k == 1 or k == 3:
+            tc = R[1]
+        mc = R[2]
+        if k >= 2:
+            mc = R[3]
+        pc = trisector_point(tri, tc, mc)
+        m[k] = wp.vec4d(pc[0], pc[1], pc[2], tc)
+    return m
+
+
+@wp.func
+def corner_excess(A: wp.vec3d, ra: wp.float64, m: wp.mat44d) -> wp.vec4d:
+    """|p_c - A|^2 - (ra + t_c)^2 of each corner (zero on the trisector itself)."""
+    v = wp.vec4d()
+    for k in range(4):
+        pc = wp.vec3d(m[k][0], m[k][1], m[k][2])
+        tc = m[k][3]
+        dA = pc - A
+        v[k] = wp.dot(dA, dA) - (ra + tc) * (ra + tc)
+    return v
+
+
+@wp.func
+def corner_in(m: wp.mat44d, dl: wp.vec4d, E: wp.vec3d, re: wp.float64) -> bool:
+    """True if ball (E, re) passes the corner test of a (t, mu) rectangle: the linear form
+    L_E(t, mu) = |E - p|^2 - (re + t)^2 - (|p - A|^2 - (ra + t)^2), which equals the intrusion
+    test |E - p|^2 - (re + t)^2 on the trisector, is negative at a corner (corners in ``m``,
+    excesses in ``dl``, see :func:`corner_table`)."""
+    for k in range(4):
+        tc = m[k][3]
+        dE = E - wp.vec3d(m[k][0], m[k][1], m[k][2])
+        if wp.dot(dE, dE) < (re + tc) * (re + tc) + dl[k]:
+            return True
+    return False
+
+
+@wp.func
+def corner_cell(m: wp.mat44d, dl: wp.vec4d, lo: wp.vec3d, hi: wp.vec3d, rmax: wp.float64) -> bool:
+    """Cell version of :func:`corner_in` for any ball radius in [0, rmax] and centre in [lo, hi]."""
+    for k in range(4):
+        tc = m[k][3]
+        rr = wp.max(tc * tc, (rmax + tc) * (rmax + tc)) + dl[k]
+        if rr > wp.float64(0.0) and box_dist2(lo, hi, wp.vec3d(m[k][0], m[k][1], m[k][2])) < rr:
+            return True
+    return False
+
+
+@wp.func
+def box_max_dot(lo: wp.vec3d, hi: wp.vec3d, n: wp.vec3d) -> wp.float64:
+    """max over the box of n . x"""
+    return (wp.max(n[0] * lo[0], n[0] * hi[0]) + wp.max(n[1] * lo[1], n[1] * hi[1])
+            + wp.max(n[2] * lo[2], n[2] * hi[2]))
+
+
+@wp.func
 def trace_edge(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
@@ -341,18 +495,21 @@ def trace_edge(
     dir: wp.float64,
     excl: int,
     r_all: wp.float64,
+    r_guess: wp.float64,
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
     ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an
     ellipse it counts as met after a full turn).
 
-    Certificate: every sphere on the arc found lies in the ball ``arc_bound`` (centre pc, radius
-    rho) and has radius <= t_hi, so a ball e that enters one satisfies |c_e - pc| < r_e + rho and
-    |c_e - c_m| < r_m + r_e + 2 t_hi for m = a, b, c. The search covers the ball (X, R) with
-    filter radius tcap; the result is accepted when B(pc, rho) lies in B(X, R) and t_hi <= tcap,
-    else the search is redone over the certificate's region. "No ball met" is accepted when the
-    search covered all balls, or (ellipse) the certificate of the whole turn.
+    Certificate: the search covers the arc [s0, s0 + dir*D]. The arc is cut into four pieces,
+    each inside a rectangle of (t, mu); a ball can enter a sphere of a piece only if (1) it is in
+    the piece's bounding ball (:func:`arc_bound`) and within r_m + r_e + 2 t_hi of each of the three
+    centres, and (2) the linear form of :func:`corner_in` is negative at a corner of the rectangle.
+    Every ball passing these filters is solved, so the first root found at delta <= D is exact.
+    Otherwise D grows to that root, or doubles; past a far radius an open arc's tail to infinity
+    is covered by a wedge in (t, mu) whose linear-form test is a sphere at the apex and two
+    half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls.
     """
     res = TraceResult()
     res.e = -1
@@ -372,23 +529,63 @@ def trace_edge(
     sc = wp.float64(1.0)
     if tri.kind == TRI_OPEN:
         sc = one + wp.abs(s0)
-    X = trisector_point(tri, t0, mu0)
-    R = wp.max(t0, zero) + rmax
-    tcap = wp.max(t0, zero) + wp.float64(0.5) * rmax
-    for _it in range(64):
-        best = F64_INF
-        second = F64_INF
-        best_e = int(-1)
-        best_t = zero
-        best_mu = zero
+    # initial arc length guess in parameter units
+    D = r_guess + rmax
+    if tri.kind == TRI_ELLIPSE:
+        D = wp.min(full, D / wp.max(tri.at, tri.mu_ax))
+    big_r = wp.float64(4.0) * (r_guess + rmax)
+    t_tail = wp.float64(2.0) * r_all
+    tail = bool(False)
+    for _it in range(80):
+        res.niter = res.niter + 1
+        send = s0 + dir * D
+        t_end = trisector_t_at(tri, send)
+        mu_end = trisector_mu_at(tri, send)
+        R0 = piece_ranges(tri, s0, dir, D, 0, t0, mu0, t_end, mu_end)
+        R1 = piece_ranges(tri, s0, dir, D, 1, t0, mu0, t_end, mu_end)
+        R2 = piece_ranges(tri, s0, dir, D, 2, t0, mu0, t_end, mu_end)
+        R3 = piece_ranges(tri, s0, dir, D, 3, t0, mu0, t_end, mu_end)
+        S0 = inflate(arc_bound(tri, R0), rmax)
+        S1 = inflate(arc_bound(tri, R1), rmax)
+        S2 = inflate(arc_bound(tri, R2), rmax)
+        S3 = inflate(arc_bound(tri, R3), rmax)
+        big0 = S0[3] > big_r
+        big1 = S1[3] > big_r
+        big2 = S2[3] > big_r
+        big3 = S3[3] > big_r
+        M0 = corner_table(tri, A, ra, R0)
+        M1 = corner_table(tri, A, ra, R1)
+        M2 = corner_table(tri, A, ra, R2)
+        M3 = corner_table(tri, A, ra, R3)
+        D0 = corner_excess(A, ra, M0)
+        D1 = corner_excess(A, ra, M1)
+        D2 = corner_excess(A, ra, M2)
+        D3 = corner_excess(A, ra, M3)
+        tcap = wp.max(wp.max(R0[1], R1[1]), wp.max(R2[1], R3[1]))
+        # tail wedge from the end of the arc to infinity (open branch only)
+        n1 = wp.vec3d()
+        n2 = wp.vec3d()
+        h1 = zero
+        h2 = zero
+        k1s = zero
+        k2s = zero
+        Papex = trisector_point(tri, t_end, mu_end)
+        if tail:
+            k1s = mu_end / (tri.alpha * t_end + tri.beta) * dir
+            k2s = one / wp.sqrt(tri.alpha)
+            n1 = dir * tri.nh + k1s * tri.q1
+            n2 = dir * tri.nh + k2s * tri.q1
+            h1 = wp.dot(n1, A)
+            h2 = wp.dot(n2, A)
         RA = ra + rmax + two * tcap
         RB = rb + rmax + two * tcap
         RC = rc + rmax + two * tcap
-        RX = R + rmax
+        slo = wp.min(wp.min(ball_lo(S0), ball_lo(S1)), wp.min(ball_lo(S2), ball_lo(S3))) - wp.vec3d(rmax, rmax, rmax)
+        shi = wp.max(wp.max(ball_hi(S0), ball_hi(S1)), wp.max(ball_hi(S2), ball_hi(S3))) + wp.vec3d(rmax, rmax, rmax)
         lo = wp.max(wp.max(A - wp.vec3d(RA, RA, RA), B - wp.vec3d(RB, RB, RB)), C - wp.vec3d(RC, RC, RC))
-        lo = wp.max(lo, X - wp.vec3d(RX, RX, RX)) - g.lower
+        lo = wp.max(lo, slo) - g.lower
         hi = wp.min(wp.min(A + wp.vec3d(RA, RA, RA), B + wp.vec3d(RB, RB, RB)), C + wp.vec3d(RC, RC, RC))
-        hi = wp.min(hi, X + wp.vec3d(RX, RX, RX)) - g.lower
+        hi = wp.min(hi, shi) - g.lower
         i0 = cell_coord(g, lo[0], g.nx)
         j0 = cell_coord(g, lo[1], g.ny)
         k0 = cell_coord(g, lo[2], g.nz)
@@ -397,9 +594,46 @@ def trace_edge(
         k1 = cell_coord(g, hi[2], g.nz)
         if lo[0] > hi[0] or lo[1] > hi[1] or lo[2] > hi[2]:
             i1 = i0 - 1
+        if tail:
+            i0 = 0
+            j0 = 0
+            k0 = 0
+            i1 = g.nx - 1
+            j1 = g.ny - 1
+            k1 = g.nz - 1
+        RA2 = RA * RA
+        RB2 = RB * RB
+        RC2 = RC * RC
+        best = F64_INF
+        second = F64_INF
+        best_e = int(-1)
+        best_t = zero
+        best_mu = zero
         for kk in range(k0, k1 + 1):
             for jj in range(j0, j1 + 1):
                 for ii in range(i0, i1 + 1):
+                    clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
+                    chi = clo + wp.vec3d(g.h, g.h, g.h)
+                    in_arc = True
+                    if box_dist2(clo, chi, A) > RA2:
+                        in_arc = False
+                    elif box_dist2(clo, chi, B) > RB2:
+                        in_arc = False
+                    elif box_dist2(clo, chi, C) > RC2:
+                        in_arc = False
+                    else:
+                        in_arc = ((cell_near(clo, chi, S0, rmax) and (not big0 or corner_cell(M0, D0, clo, chi, rmax)))
+                                  or (cell_near(clo, chi, S1, rmax) and (not big1 or corner_cell(M1, D1, clo, chi, rmax)))
+                                  or (cell_near(clo, chi, S2, rmax) and (not big2 or corner_cell(M2, D2, clo, chi, rmax)))
+                                  or (cell_near(clo, chi, S3, rmax) and (not big3 or corner_cell(M3, D3, clo, chi, rmax))))
+                    in_tail = False
+                    if tail:
+                        apex = wp.vec4d(Papex[0], Papex[1], Papex[2], t_end)
+                        in_tail = (cell_near(clo, chi, apex, rmax)
+                                   or box_max_dot(clo, chi, n1) - h1 > k1s * ra - wp.max(k1s, zero) * rmax
+                                   or box_max_dot(clo, chi, n2) - h2 > k2s * ra - wp.max(k2s, zero) * rmax)
+                    if not (in_arc or in_tail):
+                        continue
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         e = g.cell_balls[q]
@@ -409,15 +643,28 @@ def trace_edge(
                             continue
                         E = centers[e]
                         re = radii[e]
-                        if wp.length(E - X) >= R + re:
-                            continue
-                        if wp.length(E - A) >= ra + re + two * tcap:
-                            continue
-                        if wp.length(E - B) >= rb + re + two * tcap:
-                            continue
-                        if wp.length(E - C) >= rc + re + two * tcap:
+                        cand = False
+                        if in_arc:
+                            dA = E - A
+                            lA = ra + re + two * tcap
+                            dB = E - B
+                            lB = rb + re + two * tcap
+                            dC = E - C
+                            lC = rc + re + two * tcap
+                            if wp.dot(dA, dA) < lA * lA and wp.dot(dB, dB) < lB * lB and wp.dot(dC, dC) < lC * lC:
+                                cand = ((in_ball(S0, E, re) and (not big0 or corner_in(M0, D0, E, re)))
+                                        or (in_ball(S1, E, re) and (not big1 or corner_in(M1, D1, E, re)))
+                                        or (in_ball(S2, E, re) and (not big2 or corner_in(M2, D2, E, re)))
+                                        or (in_ball(S3, E, re) and (not big3 or corner_in(M3, D3, E, re))))
+                        if not cand and in_tail:
+                            dP = E - Papex
+                            cand = (wp.dot(dP, dP) < (re + t_end) * (re + t_end)
+                                    or wp.dot(n1, E) - h1 > k1s * (ra - re)
+                                    or wp.dot(n2, E) - h2 > k2s * (ra - re))
+                        if not cand:
                             continue
                         roots = tangent_to_fourth(tri, A, ra, E, re)
+                        res.nsolve = res.nsolve + 1
                         rmin4 = wp.min(rmin3, re)
                         for w in range(2):
                             tr = roots[2 * w]
@@ -456,46 +703,26 @@ def trace_edge(
                                 best_mu = mr
                             elif dl < second:
                                 second = dl
-        covers_all = R >= cover_radius(g, X) + rmax and two * tcap >= r_all
+        if best_e >= 0 and (best <= D * (one + wp.float64(1.0e-12)) or tail):
+            res.e = best_e
+            res.t = best_t
+            res.mu = best_mu
+            res.delta = best
+            if second - best <= wp.float64(1.0e-8) * sc:
+                res.degenerate = 1
+            return res
+        if tail:
+            return res  # certified: nothing on the arc nor on its tail
         if best_e >= 0:
-            rg = range_on_arc(tri, s0, dir, best, t0, best_t, mu0, best_mu)
-            bd = arc_bound(tri, rg)
-            pc = wp.vec3d(bd[0], bd[1], bd[2])
-            rho = bd[3]
-            ok_ball = wp.length(pc - X) + rho <= R * (one + wp.float64(1.0e-12))
-            ok_t = rg[1] <= tcap
-            if (ok_ball and ok_t) or covers_all:
-                res.e = best_e
-                res.t = best_t
-                res.mu = best_mu
-                res.delta = best
-                if second - best <= wp.float64(1.0e-8) * sc:
-                    res.degenerate = 1
-                return res
-            X = pc
-            R = wp.max(rho * (one + wp.float64(1.0e-9)), wp.float64(0.0)) + wp.float64(1.0e-9) * rmax
-            tcap = wp.max(tcap, rg[1])
+            D = best * (one + wp.float64(1.0e-12))
+        elif tri.kind == TRI_ELLIPSE:
+            if D >= full:
+                return res  # a full turn met nothing: closed edge
+            D = wp.min(full, D * two)
         else:
-            if covers_all:
-                return res
-            if tri.kind == TRI_ELLIPSE:
-                rg = range_on_arc(tri, s0, dir, full, t0, t0, mu0, mu0)
-                bd = arc_bound(tri, rg)
-                pc = wp.vec3d(bd[0], bd[1], bd[2])
-                if wp.length(pc - X) + bd[3] <= R and rg[1] <= tcap:
-                    return res
-                if bd[3] >= R and rg[1] >= tcap:
-                    X = pc
-                    R = bd[3] * (one + wp.float64(1.0e-9)) + wp.float64(1.0e-9) * rmax
-                    tcap = rg[1]
-                    continue
-            # grow the search around the start
-            R = R * two + rmax
-            tcap = tcap * two + rmax
-            X = trisector_point(tri, t0, mu0)
-            if R >= r_all:
-                R = cover_radius(g, X) + rmax * (one + wp.float64(1.0e-9))
-                tcap = wp.max(tcap, r_all)
+            D = D * two + r_guess
+            if trisector_t_at(tri, s0 + dir * D) > t_tail and dir * trisector_mu_at(tri, s0 + dir * D) > zero and tri.alpha > wp.float64(1.0e-6):
+                tail = True
     return res
 
 
@@ -743,10 +970,12 @@ def trace_from(
     start_p: wp.array(dtype=wp.vec3d),
     start_t: wp.array(dtype=wp.float64),
     dir_in: wp.array(dtype=wp.float64),
+    r_guess: wp.float64,
     out_e: wp.array(dtype=int),
     out_p: wp.array(dtype=wp.vec3d),
     out_t: wp.array(dtype=wp.float64),
     out_flags: wp.array(dtype=int),
+    out_work: wp.array(dtype=wp.vec2i),
 ):
     """Trace the edge ``triples[i]`` from the tangent sphere (start_p, start_t) to the next vertex.
 
@@ -781,7 +1010,8 @@ def trace_from(
             dir = wp.float64(1.0)
         else:
             dir = wp.float64(-1.0)
-    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all)
+    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess)
+    out_work[i] = wp.vec2i(res.nsolve, res.niter)
     flags = int(2)
     if tri.kind == TRI_ELLIPSE:
         flags = 4

@@ -63,6 +63,7 @@ class _Grid:
     arrays: tuple
     h: float
     r_all: float
+    spacing: float  # mean distance between centres (cube root of volume per ball)
 
 
 def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
@@ -92,7 +93,7 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     g.cell_start = a_start
     g.cell_balls = a_balls
     r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max()) + 2.0 * h
-    return _Grid(g, (a_start, a_balls), float(h), r_all)
+    return _Grid(g, (a_start, a_balls), float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -334,7 +335,12 @@ class _Builder:
         self.wc = wp.array(centers, dtype=wp.vec3d, device=device)
         self.wr = wp.array(radii, dtype=wp.float64, device=device)
         self.rmax = float(radii.max())
+        # initial slide search radius beyond the start sphere: about one ball spacing
+        import os
+
+        self.r_guess = float(os.environ.get("VDSWARP_RGUESS", "0.5")) * self.grid.spacing
         self.timing = {}
+        self.work = {}
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
             _launch(K.mark_hidden, self.n, [self.grid.struct, self.wc, self.wr, self.rmax, hidden_by], device)
@@ -353,6 +359,7 @@ class _Builder:
         out_p = wp.zeros(m, dtype=wp.vec3d, device=d)
         out_t = wp.zeros(m, dtype=wp.float64, device=d)
         out_f = wp.zeros(m, dtype=int, device=d)
+        out_w = wp.zeros(m, dtype=wp.vec2i, device=d)
         if m:
             _launch(
                 K.trace_from,
@@ -364,13 +371,19 @@ class _Builder:
                     wp.array(p, dtype=wp.vec3d, device=d),
                     wp.array(t, dtype=wp.float64, device=d),
                     wp.array(dirs, dtype=wp.float64, device=d),
+                    self.r_guess,
                     out_e,
                     out_p,
                     out_t,
                     out_f,
+                    out_w,
                 ],
                 d,
             )
+            w = out_w.numpy()
+            self.work["solves"] = self.work.get("solves", 0) + int(w[:, 0].sum())
+            self.work["traces"] = self.work.get("traces", 0) + m
+            self.last_work = w
         return out_e.numpy().astype(np.int64), out_p.numpy(), out_t.numpy(), out_f.numpy()
 
     def canonical(self, quads, p, t):
