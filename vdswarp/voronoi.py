@@ -222,18 +222,29 @@ class Diagram:
 # build
 
 
+def _unique_sorted(key: np.ndarray) -> np.ndarray:
+    key = np.sort(key)
+    if len(key) == 0:
+        return key
+    keep = np.empty(len(key), dtype=bool)
+    keep[0] = True
+    np.not_equal(key[1:], key[:-1], out=keep[1:])
+    return key[keep]
+
+
 def _pairs_to_csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(pairs) == 0:
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    p = np.concatenate([pairs, pairs[:, ::-1]])
-    p = p[p[:, 0] != p[:, 1]]
-    key = p[:, 0].astype(np.int64) * n + p[:, 1]
-    key = np.unique(key)
+    a = pairs[:, 0].astype(np.int64)
+    b = pairs[:, 1].astype(np.int64)
+    m = a != b
+    a, b = a[m], b[m]
+    key = _unique_sorted(np.concatenate([a * n + b, b * n + a]))
     i = key // n
-    j = key % n
+    j = key - i * n
     off = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(i, minlength=n), out=off[1:])
-    return off, j.astype(np.int64)
+    return off, j
 
 
 _COMB2 = np.array([(a, b) for a in range(4) for b in range(a + 1, 4)])
@@ -626,12 +637,15 @@ def _merge_degenerate(table: _VertexTable, n: int):
 def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Diagram:
     n = b.n
     gid = _merge_degenerate(table, n)
-    reps, vid = np.unique(gid, return_inverse=True)
+    if (gid == np.arange(len(gid))).all():
+        reps, vid = gid, gid
+    else:
+        reps, vid = np.unique(gid, return_inverse=True)
     V = len(reps)
     # generators of each merged vertex
     gv = np.repeat(vid, 4)
     gb = table.quads.ravel()
-    key = np.unique(gv * max(n, 1) + gb)
+    key = _unique_sorted(gv * max(n, 1) + gb)
     gv_u = key // max(n, 1)
     gb_u = key % max(n, 1)
     deg = np.bincount(gv_u, minlength=V)
@@ -672,9 +686,11 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         dr = np.where(sw, -dr, dr)
         ek = np.column_stack([tri, lo, hi, dr])[nondeg]
         if len(ek):
-            _, ui = np.unique(ek[:, :5], axis=0, return_index=True)
-            ek = ek[np.sort(ui)]
-            ek = ek[np.lexsort((ek[:, 4], ek[:, 3], ek[:, 2], ek[:, 1], ek[:, 0]))]
+            o = np.lexsort((ek[:, 4], ek[:, 3], ek[:, 2], ek[:, 1], ek[:, 0]))
+            ek = ek[o]
+            first = np.ones(len(ek), dtype=bool)
+            first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
+            ek = ek[first]
         else:
             ek = np.zeros((0, 6), dtype=np.int64)
         edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)

@@ -1,0 +1,114 @@
+"""Benchmark of the Voronoi diagram of balls (not a test).
+
+Prints a table: case, balls, vertices, seconds, vertices/s, peak memory (RSS of a fresh process
+per case), for random overlapping balls (r uniform in [0.5, 1.5], 0.125 balls per unit volume) and
+the ball sets in ../shared/data/balls, plus the cost of ``update`` after a small motion.
+
+    python benchmarks/bench_voronoi.py                      # 1k, 10k, 100k + proteins, CPU
+    python benchmarks/bench_voronoi.py --sizes 1000000 --device cuda:0 --no-files
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BALLS = ROOT.parent / "shared" / "data" / "balls"
+
+
+def one_case(spec: str, device: str, repeat: int) -> dict:
+    import resource
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from vdswarp import voronoi
+    from vdswarp._cmd_voronoi import random_balls
+    from vdswarp.io import read_balls
+
+    if spec.startswith("random:"):
+        c, r = random_balls(int(spec.split(":")[1]), seed=0)
+    elif spec.startswith("update:"):
+        c, r = random_balls(int(spec.split(":")[1]), seed=0)
+    else:
+        c, r = read_balls(spec)
+    voronoi.build(c[:64], r[:64], device=device)  # compile / load kernels
+    best = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        d = voronoi.build(c, r, device=device)
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    out = {"balls": len(r), "vertices": len(d.vertex_radii), "seconds": best}
+    if spec.startswith("update:"):
+        rng = np.random.default_rng(1)
+        step = rng.normal(size=c.shape)
+        step *= (0.05 * r * rng.uniform(0, 1, len(r)) / np.linalg.norm(step, axis=1))[:, None]
+        t0 = time.perf_counter()
+        d2 = d.update(c + step)
+        out["update_seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        d3 = voronoi.build(c + step, r, device=device)
+        out["rebuild_seconds"] = time.perf_counter() - t0
+        out["update_equals_build"] = bool(
+            np.array_equal(d2.vertex_balls, d3.vertex_balls) and np.array_equal(d2.faces, d3.faces)
+        )
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 10000, 100000])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--no-files", action="store_true", help="skip the ball files of ../shared/data/balls")
+    ap.add_argument("--no-update", action="store_true")
+    ap.add_argument("--json", help="also write the rows as JSON here")
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.case:
+        print(json.dumps(one_case(a.case, a.device, a.repeat)))
+        return 0
+    cases = [f"random:{n}" for n in a.sizes]
+    if not a.no_files and BALLS.is_dir():
+        cases += [str(p) for p in sorted(BALLS.glob("*.xyzr"))]
+    if not a.no_update:
+        cases.append("update:10000")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    rows = []
+    print(f"device {a.device}; one process per case (peak RSS of that process)")
+    print(f"{'case':34s} {'balls':>8s} {'vertices':>9s} {'seconds':>9s} {'vertices/s':>11s} {'peak MB':>8s}")
+    for spec in cases:
+        r = subprocess.run(
+            [sys.executable, __file__, "--case", spec, "--device", a.device, "--repeat", str(a.repeat)],
+            capture_output=True, text=True, env=env,
+        )
+        if r.returncode != 0:
+            print(f"{spec}: failed\n{r.stderr[-2000:]}")
+            continue
+        row = json.loads(r.stdout.strip().splitlines()[-1])
+        row["case"] = Path(spec).name if "/" in spec else spec
+        rows.append(row)
+        print(f"{row['case']:34s} {row['balls']:8d} {row['vertices']:9d} {row['seconds']:9.3f} "
+              f"{row['vertices'] / row['seconds']:11.0f} {row['peak_rss_mb']:8.0f}")
+        if "update_seconds" in row:
+            print(f"{'  update after moves <= 0.05 r':34s} {'':8s} {'':9s} {row['update_seconds']:9.3f}"
+                  f"   ratio to rebuild {row['update_seconds'] / row['rebuild_seconds']:.2f},"
+                  f" equals build: {row['update_equals_build']}")
+    sizes = {r["balls"]: r["seconds"] for r in rows if r["case"].startswith("random:")}
+    if 10000 in sizes and 100000 in sizes:
+        print(f"time ratio 100k / 10k: {sizes[100000] / sizes[10000]:.1f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
