@@ -842,7 +842,7 @@ def slide_face(
     v = wp.normalize(wp.cross(u, w))
     one = wp.float64(1.0)
     two = wp.float64(2.0)
-    R = ra + rmax + two * wp.max(t0, wp.float64(0.0)) + two * g.h
+    R = ra + rmax + two * wp.max(t0, wp.float64(0.0)) + wp.float64(0.5) * rmax
     for _it in range(64):
         best = F64_INF
         bc = int(-1)
