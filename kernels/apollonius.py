@@ -530,7 +530,7 @@ def trace_edge(
     if tri.kind == TRI_OPEN:
         sc = one + wp.abs(s0)
     # initial arc length guess in parameter units
-    D = r_guess + rmax
+    D = r_guess + rmax + wp.float64(0.5) * wp.max(t0, zero)
     if tri.kind == TRI_ELLIPSE:
         D = wp.min(full, D / wp.max(tri.at, tri.mu_ax))
     big_r = wp.float64(4.0) * (r_guess + rmax)
