@@ -60,6 +60,7 @@ __all__ = ["Box", "Cylinder", "MeshContainer", "PackResult", "pack", "ALGORITHMS
 
 ALGORITHMS = ("V", "VE", "dense")
 _TOL = 1e-11  # acceptance tolerance, relative to the container size
+_Z_QUANTUM = 1e-7  # lowest-first: heights closer than this (times r) count as equal
 
 
 # ----------------------------------------------------------------------------------------------
@@ -500,11 +501,19 @@ def _pack_lowest(container, r, progress, max_balls):
     heap = []
     counter = itertools.count()
     q = 1e-7 * r
+    qz = _Z_QUANTUM * r
     it_rows = []
     cur = {"found": 0, "outside": 0, "tested": 0, "accepted": 0}
 
-    def key(p):
-        return (round(p[2] / q), round(p[1] / q), round(p[0] / q))
+    if cylR is None:
+
+        def key(p):
+            return (round(p[2] / qz), round(p[1] / q), round(p[0] / q))
+
+    else:  # (z, nearest the axis first, angle): rings grow outwards (0.558 vs 0.541 wall-first)
+
+        def key(p):
+            return (round(p[2] / qz), -round((cylR - math.hypot(p[0], p[1])) / q), round(math.atan2(p[1], p[0]) / 1e-9))
 
     def add_ball(p):
         nonlocal n, C
@@ -635,7 +644,8 @@ class _BallIndex:
             self.c = wp.array(centers, dtype=wp.vec3d, device="cpu")
             self.r = wp.array(radii, dtype=wp.float64, device="cpu")
             self.grid = wp.HashGrid(64, 64, 64, device="cpu")
-            self.grid.build(wp.array(centers.astype(np.float32), dtype=wp.vec3, device="cpu"), max(self.rmax, 1e-6) * 2)
+            self._pts = wp.array(centers.astype(np.float32), dtype=wp.vec3, device="cpu")  # the grid keeps a view
+            self.grid.build(self._pts, max(self.rmax, 1e-6) * 2)
 
     def gap(self, P, cap):
         """min_j |p - c_j| - r_j, capped at ``cap`` (array or scalar)."""

@@ -1,0 +1,267 @@
+"""Sphere packing: validity by brute force for every container, the Voronoi cross-check of the
+lowest-first candidates, analytic cases, reproducibility, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vdswarp import packing, voronoi
+from vdswarp.cli import main as cli_main
+from vdswarp.io import read_balls
+
+MESHES = Path(__file__).resolve().parents[1] / ".." / "shared" / "meshes"
+REL = 1e-9
+
+
+def _no_overlap(C, R):
+    """Brute force: every pair at distance >= (r_i + r_j)(1 - 1e-9)."""
+    D = np.sqrt(((C[:, None, :] - C[None, :, :]) ** 2).sum(-1))
+    np.fill_diagonal(D, np.inf)
+    S = R[:, None] + R[None, :]
+    return bool((D >= S * (1 - REL)).all())
+
+
+def _inside_box(C, R, L):
+    L = np.asarray(L, dtype=float)
+    return bool(((C - R[:, None] >= -REL * L.max()) & (C + R[:, None] <= L * (1 + REL))).all())
+
+
+def _inside_cylinder(C, R, D, H):
+    rho = np.sqrt(C[:, 0] ** 2 + C[:, 1] ** 2)
+    s = max(D, H)
+    return bool(((rho + R <= D / 2 + REL * s) & (C[:, 2] - R >= -REL * s) & (C[:, 2] + R <= H + REL * s)).all())
+
+
+def _point_triangle_distance(P, tri):
+    """Brute-force distance from points P (n, 3) to triangles tri (m, 3, 3), min over triangles."""
+    best = np.full(len(P), np.inf)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    for k in range(0, len(P), 64):
+        p = P[k : k + 64, None, :]
+        ab, ac, ap = b - a, c - a, p - a
+        d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+        bp = p - b
+        d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+        cp = p - c
+        d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+        va = d3 * d6 - d5 * d4
+        vb = d5 * d2 - d1 * d6
+        vc = d1 * d4 - d3 * d2
+        denom = va + vb + vc
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = vb / denom
+            w = vc / denom
+        q = a + v[..., None] * ab + w[..., None] * ac  # interior projection
+        # edges and vertices
+        cands = [q]
+        for e0, e1 in ((a, b), (b, c), (c, a)):
+            e = e1 - e0
+            tt = np.clip(((p - e0) * e).sum(-1) / (e * e).sum(-1), 0, 1)
+            cands.append(e0 + tt[..., None] * e)
+        inside = (va >= 0) & (vb >= 0) & (vc >= 0)
+        dist = np.full(inside.shape, np.inf)
+        dist = np.where(inside, np.linalg.norm(p - q, axis=-1), dist)
+        for qq in cands[1:]:
+            dist = np.minimum(dist, np.linalg.norm(p - qq, axis=-1))
+        best[k : k + 64] = dist.min(axis=1)
+    return best
+
+
+def _winding_inside(P, tri):
+    """Generalised winding number (solid angles), > 0.5 inside."""
+    w = np.zeros(len(P))
+    for k in range(0, len(P), 64):
+        a = tri[None, :, 0] - P[k : k + 64, None]
+        b = tri[None, :, 1] - P[k : k + 64, None]
+        c = tri[None, :, 2] - P[k : k + 64, None]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        num = (a * np.cross(b, c)).sum(-1)
+        den = la * lb * lc + (a * b).sum(-1) * lc + (b * c).sum(-1) * la + (c * a).sum(-1) * lb
+        w[k : k + 64] = (2 * np.arctan2(num, den)).sum(-1) / (4 * np.pi)
+    return w > 0.5
+
+
+# -- exact solver ---------------------------------------------------------------------------
+
+
+def test_tangent_spheres_plane_and_three_balls_is_tangent():
+    rng = np.random.default_rng(1)
+    C = rng.uniform(2, 8, (3, 3))
+    R = rng.uniform(0.5, 1.5, 3)
+    A, B = packing._stack_rows(
+        [packing._rows_ball(C[[k]], R[[k]]) for k in range(3)] + [packing._rows_plane([0, 0, 1.0, 0.0])]
+    )
+    c, t, ok = packing.tangent_spheres(A, B)
+    assert ok.any()
+    for p, tt in zip(c[ok], t[ok]):
+        assert abs(p[2] - tt) < 1e-9
+        np.testing.assert_allclose(np.linalg.norm(C - p, axis=1), R + tt, rtol=1e-10)
+
+
+def test_cylinder_wall_tangent_spheres_touch_wall_and_balls():
+    R = 10.0
+    C = np.array([[3.0, 1.0, 4.0], [2.0, -3.0, 5.0], [4.0, 2.0, 8.0]])
+    r = np.array([1.0, 1.5, 1.2])
+    A3, B3 = packing._stack_rows([packing._rows_ball(C[[k]], r[[k]]) for k in range(3)])
+    cen, t = packing._cylinder_variable_t(A3, B3, R, 0.01, R)
+    assert len(t) >= 1
+    for p, tt in zip(cen, t):
+        assert abs(np.hypot(p[0], p[1]) - (R - tt)) < 1e-9
+        np.testing.assert_allclose(np.linalg.norm(C - p, axis=1), r + tt, rtol=1e-9)
+
+
+# -- validity for every container -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algorithm", ["dense", "V", "VE"])
+def test_box_equal_radii_valid(algorithm):
+    res = packing.pack(packing.Box(20, 16, 12), radius=2.0, algorithm=algorithm)
+    assert res.stats["count"] > 5
+    assert _inside_box(res.centers, res.radii, (20, 16, 12))
+    assert _no_overlap(res.centers, res.radii)
+    assert res.stats["count"] == len(res.radii)  # scaffolding not counted
+
+
+@pytest.mark.parametrize("algorithm", ["dense", "V", "VE"])
+def test_box_different_radii_valid(algorithm):
+    res = packing.pack(packing.Box(20, 20, 20), rmin=2.0, rmax=6.0, algorithm=algorithm)
+    assert res.stats["count"] > 3
+    assert res.radii.min() >= 2.0 * (1 - REL) and res.radii.max() <= 6.0 * (1 + REL)
+    assert _inside_box(res.centers, res.radii, (20, 20, 20))
+    assert _no_overlap(res.centers, res.radii)
+
+
+@pytest.mark.parametrize("kw", [dict(radius=2.0), dict(rmin=1.5, rmax=5.0), dict(radius=2.0, algorithm="V")])
+def test_cylinder_valid(kw):
+    res = packing.pack(packing.Cylinder(20, 14), **kw)
+    assert res.stats["count"] > 5
+    assert _inside_cylinder(res.centers, res.radii, 20, 14)
+    assert _no_overlap(res.centers, res.radii)
+
+
+def test_mesh_bunny_valid_by_brute_force():
+    path = MESHES / "bunny.obj"
+    if not path.exists():
+        pytest.fail(f"{path} missing: the shared meshes are part of the test data")
+    cont = packing.MeshContainer(path, scale=40.0)
+    res = packing.pack(cont, rmin=2.0, rmax=20.0, scaffold_points=800, seed=3)
+    assert res.stats["count"] > 10
+    tri = np.asarray(cont.mesh.vertices)[np.asarray(cont.mesh.faces)]
+    assert _winding_inside(res.centers, tri).all()
+    d = _point_triangle_distance(res.centers, tri)
+    assert (d >= res.radii * (1 - REL)).all()
+    assert _no_overlap(res.centers, res.radii)
+    assert 0.3 < res.stats["volume_fraction"] < 1.0
+
+
+# -- analytic cases ---------------------------------------------------------------------------
+
+
+def test_one_layer_simple_cubic_box():
+    """A box 2r high and 2r*k wide holds exactly k x m balls in one layer, at the lattice sites."""
+    r = 1.0
+    res = packing.pack(packing.Box(8.0, 6.0, 2.0), radius=r)
+    assert res.stats["count"] == 12
+    got = sorted(map(tuple, np.round(res.centers, 9)))
+    want = sorted((x, y, 1.0) for x in (1.0, 3.0, 5.0, 7.0) for y in (1.0, 3.0, 5.0))
+    np.testing.assert_allclose(np.array(got), np.array(want), atol=1e-9)
+
+
+def test_cube_holding_exactly_one_ball():
+    res = packing.pack(packing.Box(2.0, 2.0, 2.0), radius=1.0)
+    assert res.stats["count"] == 1
+    np.testing.assert_allclose(res.centers[0], [1.0, 1.0, 1.0], atol=1e-12)
+
+
+def test_largest_first_puts_inscribed_ball_first():
+    res = packing.pack(packing.Box(10, 10, 10), rmin=1.0)
+    assert res.radii[0] == pytest.approx(5.0)
+    # the corner balls are tangent to three walls and the big ball: (sqrt(3) - 1)^2 ... exact value
+    rc = 5 * (math.sqrt(3) - 1) / (math.sqrt(3) + 1)
+    assert np.isclose(res.radii, rc, rtol=1e-9).sum() == 8
+
+
+# -- the lowest-first candidates are the Voronoi edge points at radius r -----------------------
+
+
+def test_ball_triple_candidates_match_voronoi_edge_points():
+    rng = np.random.default_rng(5)
+    res = packing.pack(packing.Box(14, 14, 14), radius=1.0)
+    C = res.centers
+    r = 1.0
+    d = voronoi.build(C, np.full(len(C), r))
+    _, pts = d.edge_points_at_radius(r)
+    # every edge point at radius r is an empty sphere of radius r touching three balls
+    gap = np.sqrt(((pts[:, None] - C[None]) ** 2).sum(-1)).min(1) - 2 * r
+    assert np.abs(gap).max() < 1e-8
+    # the saturated packing leaves no such point inside the container (else lowest-first would
+    # have taken it): all lie outside [r, L - r]^3
+    inside = ((pts >= r - 1e-9) & (pts <= 14 - r + 1e-9)).all(axis=1)
+    assert not inside.any()
+    _ = rng
+
+
+# -- reproducibility and stats -----------------------------------------------------------------
+
+
+def test_reproducible_with_seed(tmp_path):
+    out = []
+    for k in range(2):
+        f = tmp_path / f"a{k}.xyzr"
+        assert cli_main(["pack", "cube", "--size", "12", "--radius", "1.5", "--seed", "7", "--output", str(f), "--quiet"]) == 0
+        out.append(read_balls(f))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    cont = packing.MeshContainer(MESHES / "bunny.obj", scale=30.0)
+    a = packing.pack(cont, rmin=2.0, rmax=10.0, seed=11, scaffold_points=400)
+    b = packing.pack(cont, rmin=2.0, rmax=10.0, seed=11, scaffold_points=400)
+    np.testing.assert_array_equal(a.centers, b.centers)
+
+
+def test_cli_outputs_and_stats(tmp_path):
+    st = tmp_path / "s.json"
+    for ext in (".xyzr", ".npz", ".ply"):
+        f = tmp_path / f"p{ext}"
+        rc = cli_main(["pack", "cylinder", "--diameter", "12", "--height", "8", "--radius", "1.5",
+                       "--output", str(f), "--stats", str(st), "--quiet"])
+        assert rc == 0 and f.exists()
+    s = json.loads(st.read_text())
+    assert s["count"] > 0 and 0 < s["volume_fraction"] < 0.75
+    assert sum(s["radius_histogram"]["counts"]) == s["count"]
+    assert sum(r["accepted"] for r in s["iterations"]) == s["count"]
+    c, r = read_balls(tmp_path / "p.npz")
+    assert len(r) == s["count"]
+
+
+# -- bad input ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["bunny_with_holes.obj", "mug_nonmanifold.obj"])
+def test_open_meshes_are_refused(name, capsys):
+    with pytest.raises(ValueError, match="not closed"):
+        packing.MeshContainer(MESHES / name)
+    assert cli_main(["pack", "mesh", str(MESHES / name), "--rmin", "1"]) == 2
+    assert "not closed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["cube", "--size", "10", "--rmin", "3", "--rmax", "2"], "larger than rmax"),
+        (["cube", "--size", "4", "--radius", "3"], "smaller than one ball"),
+        (["cube", "--size", "-1", "--radius", "1"], "positive"),
+        (["cylinder", "--diameter", "0", "--height", "5", "--radius", "1"], "positive"),
+        (["cube", "--size", "10", "--radius", "0"], "positive"),
+        (["cube", "--size", "10"], "radius"),
+        (["cube", "--size", "10", "--radius", "1", "--output", "x.usd"], "USD"),
+        (["cylinder", "--diameter", "5", "--radius", "1"], "--height"),
+    ],
+)
+def test_bad_inputs_clear_errors(argv, msg, capsys):
+    assert cli_main(["pack", *argv, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and err.count("\n") == 1

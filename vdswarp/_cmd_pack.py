@@ -1,0 +1,157 @@
+"""``vdswarp pack``: pack balls into a cube/box, a cylinder or a closed triangle mesh."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .cli import UserError
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "pack",
+        help="pack balls into a box, cylinder or mesh, guided by the Voronoi diagram",
+        description=(
+            "Pack balls into a container. A box occupies [0,LX]x[0,LY]x[0,LZ]; a cylinder has the z axis "
+            "as axis, base z=0, top z=H; a mesh keeps its own coordinates (times --scale)."
+        ),
+    )
+    p.add_argument("container", choices=("cube", "box", "cylinder", "mesh"))
+    p.add_argument("path", nargs="?", help="mesh file (OBJ/PLY/STL/OFF) for 'mesh'")
+    p.add_argument("--size", type=float, help="cube side L")
+    p.add_argument("--box", type=float, nargs=3, metavar=("LX", "LY", "LZ"), help="box sides")
+    p.add_argument("--diameter", type=float, help="cylinder diameter D")
+    p.add_argument("--height", type=float, help="cylinder height H")
+    p.add_argument("--scale", type=float, default=1.0, help="mesh scale factor (default 1)")
+    p.add_argument("--radius", type=float, help="equal radii r")
+    p.add_argument("--rmin", type=float, help="smallest radius (different radii)")
+    p.add_argument("--rmax", type=float, help="largest radius (default: unbounded)")
+    p.add_argument("--algorithm", choices=("V", "VE", "dense"), default="dense", help="candidates (default dense)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-balls", type=int, default=10_000_000)
+    p.add_argument("--output", help="OUT.xyzr | .npz | .ply | .usd")
+    p.add_argument("--stats", help="OUT.json with count, volume fraction, seconds, histogram, iterations")
+    p.add_argument("--plot", help="OUT.png: per-iteration counts (thesis Fig. 7.2; needs matplotlib)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _container(a):
+    from . import packing
+
+    if a.container in ("cube", "box"):
+        if a.box is not None and a.size is not None:
+            raise UserError("give either --size or --box, not both")
+        if a.box is not None:
+            return packing.Box(*a.box)
+        if a.size is None:
+            raise UserError(f"'{a.container}' needs --size L or --box LX LY LZ")
+        return packing.Box(a.size, a.size, a.size)
+    if a.container == "cylinder":
+        if a.diameter is None or a.height is None:
+            raise UserError("'cylinder' needs --diameter D and --height H")
+        return packing.Cylinder(a.diameter, a.height)
+    if not a.path:
+        raise UserError("'mesh' needs a mesh file: vdswarp pack mesh PATH")
+    return packing.MeshContainer(a.path, scale=a.scale)
+
+
+def _check_output(path):
+    if path is None:
+        return
+    ext = Path(path).suffix.lower()
+    if ext not in (".xyzr", ".txt", ".npz", ".ply", ".usd", ".usda", ".usdc"):
+        raise UserError(f"--output {path}: unknown format {ext!r} (use .xyzr, .npz, .ply or .usd)")
+    if ext.startswith(".usd"):
+        try:
+            from . import usd  # noqa: F401
+        except ImportError:
+            raise UserError(f"--output {path}: the USD writer (vdswarp.usd) is not available yet; use .xyzr/.npz/.ply") from None
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise UserError(f"--output {path}: folder {parent} does not exist")
+
+
+def write_ply_spheres(path, centers, radii):
+    """ASCII PLY of the ball centres with a ``radius`` vertex property (atomic)."""
+    from .io import atomic_write
+
+    lines = [
+        "ply",
+        "format ascii 1.0",
+        f"element vertex {len(radii)}",
+        "property double x",
+        "property double y",
+        "property double z",
+        "property double radius",
+        "end_header",
+    ]
+    lines += [f"{c[0]:.17g} {c[1]:.17g} {c[2]:.17g} {r:.17g}" for c, r in zip(centers, radii)]
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+def run(a) -> int:
+    from . import packing
+    from .io import atomic_write, write_balls
+
+    if a.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UserError("--plot needs matplotlib (pip install matplotlib)") from None
+    _check_output(a.output)
+    cont = _container(a)
+    res = packing.pack(
+        cont, radius=a.radius, rmin=a.rmin, rmax=a.rmax, algorithm=a.algorithm, seed=a.seed,
+        max_balls=a.max_balls, quiet=a.quiet,
+    )
+    s = res.stats
+    if a.output:
+        ext = Path(a.output).suffix.lower()
+        if ext == ".ply":
+            write_ply_spheres(a.output, res.centers, res.radii)
+        elif ext.startswith(".usd"):
+            from . import usd
+
+            usd.write_balls(a.output, res.centers, res.radii)
+        else:
+            write_balls(a.output, res.centers, res.radii)
+    if a.stats:
+        atomic_write(a.stats, json.dumps(s, indent=1) + "\n")
+    if a.plot:
+        plot_iterations(a.plot, s)
+    if not a.quiet:
+        print(
+            f"{s['count']} balls, volume fraction {s['volume_fraction']:.4f}, {s['seconds']:.2f} s "
+            f"({a.algorithm}, {len(s['iterations'])} iterations)"
+        )
+    return 0
+
+
+def plot_iterations(path, stats):
+    """Thesis Fig. 7.2: per iteration, vertices found, rejected outside, tested and accepted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_path
+
+    it = stats["iterations"]
+    x = np.arange(1, len(it) + 1)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k, lab in (("found", "candidates found"), ("outside", "rejected outside"), ("tested", "tested"), ("accepted", "accepted")):
+        ax.plot(x, [r[k] for r in it], marker="o", ms=3, label=lab)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("count")
+    ax.set_yscale("symlog")
+    ax.legend()
+    ax.set_title(f"{stats['algorithm']}: {stats['count']} balls, fraction {stats['volume_fraction']:.3f}")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+    _ = math
