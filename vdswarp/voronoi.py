@@ -468,9 +468,88 @@ def build(centers, radii, *, device: str | None = "cpu") -> Diagram:
     n = len(r)
     if n == 0:
         return _finish_empty(c, r, t_start, device)
-    b = _Builder(c, r, device)
+    # work on the balls sorted along the grid (cache locality), report in the caller's order
+    perm = _spatial_order(c)
+    b = _Builder(c[perm], r[perm], device)
     seed_pairs, triples, p, t = b.seeds()
-    return _trace_all(b, seed_pairs, triples, p, t, None, t_start)
+    d = _trace_all(b, seed_pairs, triples, p, t, None, t_start)
+    d = _unpermute(d, perm, c, r)
+    d.seconds = time.perf_counter() - t_start
+    return d
+
+
+def _spatial_order(c: np.ndarray) -> np.ndarray:
+    """Order of the balls along a coarse Morton-like sweep of cells (keeps neighbours close in memory)."""
+    n = len(c)
+    if n < 2048:
+        return np.arange(n)
+    lo = c.min(axis=0)
+    ext = np.maximum(c.max(axis=0) - lo, 1e-300)
+    k = max(int(round((n / 8.0) ** (1.0 / 3.0))), 1)
+    ijk = np.minimum((((c - lo) / ext) * k).astype(np.int64), k - 1)
+    return np.lexsort((ijk[:, 0], ijk[:, 1], ijk[:, 2]))
+
+
+def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Diagram:
+    """Map a diagram built on ``c[perm]`` back to the original ball indices."""
+    if (perm == np.arange(len(perm))).all():
+        return d
+    n = len(perm)
+    V = len(d.vertex_radii)
+    # vertices: generators mapped, rows re-sorted by quadruple then radius
+    deg = d.vertex_degree
+    gv = np.repeat(np.arange(V), deg)
+    gb = perm[d.vertex_gen_indices]
+    o = np.lexsort((gb, gv))
+    gb = gb[o]
+    goff = d.vertex_gen_offsets
+    vb = gb[goff[:-1, None] + np.arange(4)[None, :]] if V else np.zeros((0, 4), dtype=np.int64)
+    order = np.lexsort((d.vertex_radii, vb[:, 3], vb[:, 2], vb[:, 1], vb[:, 0])) if V else np.zeros(0, np.int64)
+    newid = np.empty(V, dtype=np.int64)
+    newid[order] = np.arange(V)
+    deg_n = deg[order]
+    goff_n = np.zeros(V + 1, dtype=np.int64)
+    np.cumsum(deg_n, out=goff_n[1:])
+    gsel = (goff[order][:, None] + np.arange(deg.max() if V else 0)[None, :])
+    gmask = np.arange(deg.max() if V else 0)[None, :] < deg_n[:, None]
+    gen_n = gb[gsel[gmask]] if V else np.zeros(0, np.int64)
+    # edges: triples mapped and sorted; the parameter orientation flips with an odd permutation
+    eb = perm[d.edge_balls]
+    oe = np.argsort(eb, axis=1, kind="stable")
+    ebs = np.take_along_axis(eb, oe, axis=1)
+    inv = (oe[:, 0] > oe[:, 1]).astype(int) + (oe[:, 0] > oe[:, 2]) + (oe[:, 1] > oe[:, 2])
+    dirs = np.where(inv % 2 == 1, -d.edge_dirs, d.edge_dirs)
+    ev = np.where(d.edge_vertices >= 0, newid[np.maximum(d.edge_vertices, 0)], -1)
+    eo = np.lexsort((ev[:, 1], ev[:, 0], ebs[:, 2], ebs[:, 1], ebs[:, 0])) if len(ebs) else np.zeros(0, np.int64)
+    ce = np.sort(perm[d.closed_edges], axis=1)
+    if len(ce):
+        ce = ce[np.lexsort((ce[:, 2], ce[:, 1], ce[:, 0]))]
+    # neighbours
+    i = np.repeat(np.arange(n), np.diff(d.neighbor_offsets))
+    noff, nidx = _pairs_to_csr(n, np.column_stack([perm[i], perm[d.neighbor_indices]]))
+    hb = np.empty(n, dtype=np.int64)
+    hb[perm] = np.where(d.hidden_by >= 0, perm[np.maximum(d.hidden_by, 0)], -1)
+    out = Diagram(
+        centers=c,
+        radii=r,
+        hidden_by=hb,
+        vertex_balls=vb[order],
+        vertex_centers=d.vertex_centers[order],
+        vertex_radii=d.vertex_radii[order],
+        vertex_degree=deg_n,
+        vertex_gen_offsets=goff_n,
+        vertex_gen_indices=gen_n,
+        edge_balls=ebs[eo],
+        edge_vertices=ev[eo],
+        edge_dirs=dirs[eo],
+        closed_edges=ce,
+        neighbor_offsets=noff,
+        neighbor_indices=nidx,
+        seconds=d.seconds,
+        device=d.device,
+    )
+    out.stats = d.stats
+    return out
 
 
 def _finish_empty(c, r, t_start, device):
@@ -621,15 +700,14 @@ def _merge_degenerate(table: _VertexTable, n: int):
     scale = 1.0 + np.abs(table.t) + np.abs(table.p).max(axis=1)
     tol = 1e-9 * scale
     key = np.round(np.column_stack([table.p, table.t]) / (tol[:, None] * 4.0 + 1e-300)).astype(np.int64)
-    # group by exact rounded key, then union neighbouring keys (rounding boundaries)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    order = np.argsort(inv, kind="stable")
-    gid = np.empty(V, dtype=np.int64)
+    # group by exact rounded key
+    order = np.lexsort(key.T[::-1])
+    ks = key[order]
     first = np.ones(V, dtype=bool)
-    first[1:] = inv[order][1:] != inv[order][:-1]
+    first[1:] = (ks[1:] != ks[:-1]).any(axis=1)
     rep = order[first]
     grp = np.cumsum(first) - 1
+    gid = np.empty(V, dtype=np.int64)
     gid[order] = rep[grp]
     return gid
 
@@ -651,11 +729,10 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
     deg = np.bincount(gv_u, minlength=V)
     goff = np.zeros(V + 1, dtype=np.int64)
     np.cumsum(deg, out=goff[1:])
-    first4 = np.array([gb_u[goff[v] : goff[v] + 4] for v in range(V)]) if V and deg.max() > 4 else None
-    if first4 is None:
-        vb = gb_u.reshape(V, 4) if V else np.zeros((0, 4), dtype=np.int64)
+    if V and deg.max() > 4:
+        vb = gb_u[goff[:-1, None] + np.arange(4)[None, :]]
     else:
-        vb = first4
+        vb = gb_u.reshape(V, 4) if V else np.zeros((0, 4), dtype=np.int64)
     vp = table.p[reps]
     vt = table.t[reps]
     # vertex order: by quadruple then radius (Voronota's layout)
