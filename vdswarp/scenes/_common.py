@@ -1,0 +1,330 @@
+"""What every granular scene shares: the :class:`Scene` description, flags, invariants, the run loop.
+
+A scene module (``vdswarp/scenes/NAME.py``) defines ``DESCRIPTION``, ``add_arguments(parser)`` for
+its own flags and ``build(args) -> Scene``; :func:`scene_main` gives it a ``main(argv)`` with the
+common flags (``--device``, ``--num-frames``, ``--output``, ``--seed``, ``--quiet``, ...), and
+:func:`run_scene` runs it: steps, USD frames, progress, timings JSON, checkpoints, PNG preview.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..granular import GranularParams, GranularSolver, PhaseTimers, kinetic_energy
+from ..io import atomic_path, atomic_write
+from ..sph import SPHModel, SPHState
+
+__all__ = ["Scene", "add_common_arguments", "run_scene", "scene_main", "check_invariants", "RunResult"]
+
+
+@dataclass
+class Scene:
+    """A granular scene: model, initial state and controls.
+
+    Attributes:
+        name: scene name (default output ``NAME.usd``).
+        model: the :class:`vdswarp.sph.SPHModel` (walls, meshes, device).
+        state: the initial :class:`vdswarp.sph.SPHState`.
+        granular: :class:`vdswarp.granular.GranularParams`.
+        fps: frames per second of the output [1/s].
+        steps_per_frame: granular steps per frame (each ``1 / (fps * steps_per_frame)`` s).
+        meshes: ``{name: trimesh.Trimesh}`` written to USD and drawn in the preview.
+        inside: ``f(x (n, 3), r (n,)) -> bool (n,)``, True where a ball is inside its container
+            (an analytic test, independent of the collision kernels).
+        camera: ``(eye, target)`` [m] for the preview.
+    """
+
+    name: str
+    model: SPHModel
+    state: SPHState
+    granular: GranularParams
+    fps: float = 30.0
+    steps_per_frame: int = 4
+    meshes: dict = field(default_factory=dict)
+    inside: object = None
+    camera: tuple | None = None
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / (self.fps * self.steps_per_frame)
+
+
+def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60) -> None:
+    g = p.add_argument_group("common scene flags")
+    g.add_argument(
+        "--device", default="cpu", help="Warp device of the SPH substeps (cpu, cuda:0; default cpu)"
+    )
+    g.add_argument(
+        "--num-frames", type=int, default=default_frames, help=f"frames (default {default_frames})"
+    )
+    g.add_argument(
+        "--output", default=None, help="OUT.usd or OUT.usda (default NAME.usd in the current folder)"
+    )
+    g.add_argument("--seed", type=int, default=0, help="random seed of the initial balls (default 0)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    g.add_argument("--preview", default=None, help="PNG of the last frame (default: OUT.png)")
+    g.add_argument("--no-preview", action="store_true", help="write no PNG")
+    g.add_argument("--instancer", action="store_true", help="also write a PointInstancer of spheres")
+    g.add_argument("--contacts", choices=("diagram", "grid"), default="diagram", help="contact candidates")
+    g.add_argument("--checkpoint-every", type=int, default=0, help="checkpoint every N frames (0: never)")
+    g.add_argument("--resume", action="store_true", help="continue from OUT.ckpt.npz")
+
+
+def _validate(args, name):
+    if args.num_frames < 1:
+        raise ValueError(f"--num-frames must be >= 1, got {args.num_frames}")
+    if args.checkpoint_every < 0:
+        raise ValueError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
+    out = Path(args.output) if args.output else Path(f"{name}.usd")
+    if out.suffix.lower() not in (".usd", ".usda"):
+        raise ValueError(f"--output must end in .usd or .usda, got {str(out)!r}")
+    return out
+
+
+def check_invariants(scene: Scene, *, tol_rel: float = 1e-6) -> dict:
+    """Independent checks (brute force in chunks, no diagram): NaN, overlaps, escapes.
+
+    Returns a dict ``{"max_overlap_rel", "outside", "finite"}``; :func:`assert_invariants` raises.
+    """
+    x = scene.state.positions.numpy().astype(np.float64)
+    v = scene.state.velocities.numpy().astype(np.float64)
+    r = scene.state.radii.numpy().astype(np.float64)
+    finite = bool(np.isfinite(x).all() and np.isfinite(v).all())
+    ov = brute_force_max_overlap(x, r)
+    outside = 0
+    if scene.inside is not None:
+        outside = int((~scene.inside(x, r)).sum())
+    return {"max_overlap_rel": ov / float(r.min()), "outside": outside, "finite": finite}
+
+
+def brute_force_max_overlap(x, r, chunk: int = 512) -> float:
+    """Largest ``r_i + r_j - |x_i - x_j|`` over all pairs i < j (0 if none), O(n^2) in chunks."""
+    n = len(r)
+    best = 0.0
+    for a in range(0, n, chunk):
+        xa, ra = x[a : a + chunk], r[a : a + chunk]
+        d = np.sqrt(((xa[:, None, :] - x[None, :, :]) ** 2).sum(axis=2))
+        ov = ra[:, None] + r[None, :] - d
+        idx = np.arange(a, a + len(xa))
+        ov[np.arange(len(xa)), idx] = -np.inf
+        ov[:, : a + 1] = np.where(np.arange(a + 1)[None, :] < idx[:, None], ov[:, : a + 1], -np.inf)
+        best = max(best, float(ov.max()))
+    return best
+
+
+def energy(state: SPHState, gravity) -> float:
+    """Kinetic plus gravitational energy [J] (potential zero at the origin)."""
+    x = state.positions.numpy().astype(np.float64)
+    v = state.velocities.numpy().astype(np.float64)
+    m = state.masses.numpy().astype(np.float64)
+    g = np.asarray(gravity, dtype=np.float64)
+    return kinetic_energy(v, m) - float(np.sum(m * (x @ g)))
+
+
+@dataclass
+class RunResult:
+    scene: Scene
+    solver: GranularSolver
+    output: Path | None
+    preview: Path | None
+    timings: dict
+    invariants: dict
+
+
+def _ckpt_path(out: Path) -> Path:
+    return out.with_name(out.stem + ".ckpt.npz")
+
+
+def _scene_args_key(args) -> dict:
+    skip = {"quiet", "resume", "checkpoint_every", "func", "preview", "no_preview", "scene"}
+    return {k: v for k, v in sorted(vars(args).items()) if k not in skip and not callable(v)}
+
+
+class _Progress:
+    def __init__(self, total: int, quiet: bool, start: int = 0):
+        self.total, self.quiet, self.start = total, quiet, start
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+
+    def update(self, done: int, extra: str = "") -> None:
+        if self.quiet:
+            return
+        el = time.perf_counter() - self.t0
+        k = done - self.start
+        rate = k / el if el > 0 else 0.0
+        eta = (self.total - done) / rate if rate > 0 else float("inf")
+        w = 28
+        fill = int(w * done / max(self.total, 1))
+        bar = "#" * fill + "-" * (w - fill)
+        line = f"[{bar}] {done}/{self.total} frames  {rate:5.2f} frames/s  ETA {eta:6.1f} s  {extra}"
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif done == self.total or k % max(1, self.total // 10) == 0:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if not self.quiet and self.tty:
+            print(file=sys.stderr)
+
+
+def run_scene(build, args, name: str) -> RunResult:
+    """Build and run a scene with the common flags; returns a :class:`RunResult`."""
+    from ..usd import UsdWriter
+
+    out = _validate(args, name)
+    scene: Scene = build(args)
+    scene.granular = GranularParams(**{**scene.granular.__dict__, "contacts": args.contacts})
+    solver = GranularSolver(scene.model, scene.granular)
+    state = scene.state
+    ckpt = _ckpt_path(out)
+    start_frame = 0
+    timers = solver.timers
+    key = json.dumps(_scene_args_key(args), sort_keys=True, default=str)
+    writer = None
+    if args.resume:
+        if not ckpt.is_file():
+            raise ValueError(f"--resume: no checkpoint {ckpt}")
+        with np.load(ckpt, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta["args"] != key:
+                raise ValueError(f"--resume: {ckpt} was written with other scene flags ({meta['args']})")
+            n = int(z["positions"].shape[0])
+            state.count = 0
+            state.append(z["positions"], z["velocities"], z["radii"], z["masses"])
+            assert state.count == n
+        start_frame = int(meta["frame"])
+        solver.timers = timers = PhaseTimers.from_dict(meta["timers"])
+        writer = UsdWriter.resume(meta["usd"])
+    else:
+        writer = UsdWriter(out, fps=scene.fps, instancer=args.instancer)
+        for mname, mesh in scene.meshes.items():
+            writer.add_mesh(mname, mesh.vertices, mesh.faces)
+        with timers("write"):
+            _write_frame(writer, 0, state)
+    ids = None  # noqa: F841 (ids are the state order; balls are never removed)
+    prog = _Progress(args.num_frames, args.quiet, start_frame)
+    if not args.quiet:
+        print(
+            f"{name}: {state.count} balls, r {float(state.radii.numpy().min()) * 1e3:.2f}-"
+            f"{float(state.radii.numpy().max()) * 1e3:.2f} mm, {scene.steps_per_frame} steps/frame x "
+            f"{scene.granular.sph_substeps} SPH substeps, device {scene.model.device}, contacts {args.contacts}",
+            file=sys.stderr,
+        )
+    t_run = time.perf_counter()
+    stats = {}
+    worst = 0.0
+    try:
+        for f in range(start_frame + 1, args.num_frames + 1):
+            for _ in range(scene.steps_per_frame):
+                stats = solver.step(state, scene.dt)
+                worst = max(worst, stats.get("max_overlap", 0.0))
+            with timers("write"):
+                _write_frame(writer, f, state)
+            if args.checkpoint_every and f % args.checkpoint_every == 0 and f < args.num_frames:
+                with timers("write"):
+                    _save_checkpoint(ckpt, f, state, writer, timers, key)
+            prog.update(f, f"contacts {stats.get('contacts', 0)}")
+    except BaseException:
+        writer.abort()
+        raise
+    prog.close()
+    with timers("write"):
+        writer.close()
+    wall = time.perf_counter() - t_run
+    inv = check_invariants(scene)
+    steps = (args.num_frames - start_frame) * scene.steps_per_frame
+    timings = {
+        "scene": name,
+        "balls": int(state.count),
+        "frames": args.num_frames,
+        "steps": args.num_frames * scene.steps_per_frame,
+        "device": scene.model.device,
+        "contacts": args.contacts,
+        "wall_seconds_this_run": wall,
+        "phases": timers.as_dict(),
+        "seconds_per_step": timers.total() / max(1, args.num_frames * scene.steps_per_frame),
+        "max_step_overlap_m": worst,
+        "invariants": inv,
+    }
+    timing_path = out.with_name(out.stem + ".timings.json")
+    atomic_write(timing_path, json.dumps(timings, indent=2) + "\n")
+    preview = None
+    if not args.no_preview:
+        from ..preview import render_scene
+
+        preview = Path(args.preview) if args.preview else out.with_suffix(".png")
+        render_scene(scene, preview)
+    if ckpt.exists():
+        ckpt.unlink()
+    if not args.quiet:
+        print(timers.table(steps=max(1, steps)), file=sys.stderr)
+        print(
+            f"wrote {out} ({args.num_frames + 1} frames), {timing_path}"
+            + (f", {preview}" if preview else "")
+            + f"; max overlap {inv['max_overlap_rel']:.2e} r_min, outside {inv['outside']}",
+            file=sys.stderr,
+        )
+    if not inv["finite"] or inv["outside"] or inv["max_overlap_rel"] > scene.granular.tolerance * 1.0001:
+        raise RuntimeError(f"{name}: invariant violated: {inv}")
+    return RunResult(scene, solver, out, preview, timings, inv)
+
+
+def _write_frame(writer, frame, state):
+    writer.write_frame(
+        frame, state.positions.numpy(), state.radii.numpy(), velocities=state.velocities.numpy()
+    )
+
+
+def _save_checkpoint(path, frame, state, writer, timers, key):
+    meta = {"frame": frame, "usd": writer.checkpoint(), "timers": timers.as_dict(), "args": key}
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(
+                fh,
+                positions=state.positions.numpy(),
+                velocities=state.velocities.numpy(),
+                radii=state.radii.numpy(),
+                masses=state.masses.numpy(),
+                meta=np.array(json.dumps(meta)),
+            )
+
+
+def scene_main(module_name: str, description: str, add_arguments, build, *, default_frames=60):
+    """A ``main(argv)`` for a scene module (used by ``scenes/NAME.py`` and ``vdswarp run``)."""
+    name = module_name.rsplit(".", 1)[-1]
+
+    def make_parser(prog=None):
+        p = argparse.ArgumentParser(prog=prog, description=description)
+        add_arguments(p)
+        add_common_arguments(p, default_frames=default_frames)
+        return p
+
+    def main(argv=None, *, prog=None) -> int:
+        args = make_parser(prog).parse_args(argv)
+        try:
+            run_scene(build, args, name)
+        except ValueError as e:
+            print(f"{name}: error: {e}", file=sys.stderr)
+            return 2
+        return 0
+
+    main.make_parser = make_parser
+    main.scene_name = name
+    return main
+
+
+def radius_range(args_ratio: float, r_max: float):
+    if not args_ratio >= 1.0:
+        raise ValueError(f"--ratio must be >= 1, got {args_ratio}")
+    return (r_max / args_ratio, r_max)
+
+
+_ = math  # (kept for scene modules that import from here)

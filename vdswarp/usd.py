@@ -1,0 +1,262 @@
+"""Streaming USD export of ball simulations (``UsdGeom.Points`` per frame, containers as meshes).
+
+:class:`UsdWriter` writes each frame as it is computed into per-attribute stream files in a
+``OUT.usd.parts/`` folder beside the output (memory does not grow with the frame count); ``close``
+assembles one USD text layer (``#usda 1.0``; valid as ``.usd`` or ``.usda``) into a temporary
+file and renames it onto ``OUT.usd`` (the file appears atomically), then removes the folder.
+
+The stage (z up, ``metersPerUnit`` = 1, ``timeCodesPerSecond`` = ``framesPerSecond`` = fps,
+start/end time codes = first/last frame written):
+
+- ``/World/balls``: ``UsdGeom.Points`` with time-sampled ``points`` [m], ``widths`` = 2 r [m]
+  (vertex interpolation), ``velocities`` [m/s], ``ids`` (stable ball ids) and ``extent``.
+- ``/World/<name>``: each container or obstacle as a static ``UsdGeom.Mesh``.
+- ``/World/instancer`` (``instancer=True``): a ``UsdGeom.PointInstancer`` of a unit sphere with
+  time-sampled ``positions``, ``scales`` = r, ``protoIndices`` and ``ids``, for viewers that draw
+  points poorly; the Points prim is then made invisible.
+
+A writer can be checkpointed (:meth:`UsdWriter.checkpoint` gives the stream sizes) and reopened
+with :meth:`UsdWriter.resume`, which truncates the streams to the checkpoint, so a resumed run
+writes the same file as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .io import atomic_path
+
+__all__ = ["UsdWriter", "SUFFIXES"]
+
+SUFFIXES = (".usd", ".usda")
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _vec3_text(a: np.ndarray) -> str:
+    a = np.asarray(a, dtype=np.float32).reshape(-1, 3)
+    if len(a) == 0:
+        return "[]"
+    s = ("(%.9g, %.9g, %.9g), " * len(a)) % tuple(a.ravel().tolist())
+    return "[" + s[:-2] + "]"
+
+
+def _scalar_text(a: np.ndarray, fmt: str = "%.9g") -> str:
+    a = np.asarray(a).ravel()
+    if len(a) == 0:
+        return "[]"
+    s = ((fmt + ", ") * len(a)) % tuple(a.tolist())
+    return "[" + s[:-2] + "]"
+
+
+class UsdWriter:
+    """Write a time-sampled USD stage of balls, one frame at a time.
+
+    Args:
+        path: output ``.usd`` or ``.usda`` file.
+        fps: frames per second (time codes per second) [1/s].
+        instancer: also write a PointInstancer of spheres.
+        root: name of the root Xform prim.
+    """
+
+    _STREAMS = ("extent", "points", "widths", "velocities", "ids")
+    _INST_STREAMS = ("i_positions", "i_scales", "i_proto", "i_ids")
+
+    def __init__(self, path, *, fps: float, instancer: bool = False, root: str = "World", _resume=None):
+        self.path = Path(path)
+        if self.path.suffix.lower() not in SUFFIXES:
+            raise ValueError(f"USD output must end in {' or '.join(SUFFIXES)}, got {str(path)!r}")
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be positive, got {fps!r}")
+        if not _NAME.match(root):
+            raise ValueError(f"root prim name {root!r} is not a valid USD identifier")
+        self.fps = float(fps)
+        self.instancer = bool(instancer)
+        self.root = root
+        self.parts = self.path.with_name(self.path.name + ".parts")
+        names = self._STREAMS + (self._INST_STREAMS if self.instancer else ())
+        if _resume is None:
+            if self.parts.exists():
+                shutil.rmtree(self.parts)
+            self.parts.mkdir(parents=True)
+            self.meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+            self.first_frame = None
+            self.last_frame = None
+            self._files = {k: open(self.parts / k, "w", encoding="ascii") for k in names}
+        else:
+            meta = _resume
+            self.first_frame = meta["first_frame"]
+            self.last_frame = meta["last_frame"]
+            self._files = {}
+            for k in names:
+                f = open(self.parts / k, "r+", encoding="ascii")
+                f.truncate(int(meta["sizes"][k]))
+                f.seek(int(meta["sizes"][k]))
+                self._files[k] = f
+            self.meshes = {}
+            for name in meta["meshes"]:
+                with np.load(self.parts / f"mesh_{name}.npz") as z:
+                    self.meshes[name] = (z["vertices"], z["faces"])
+        self.closed = False
+
+    # -- content -----------------------------------------------------------------------------------
+    def add_mesh(self, name: str, vertices, faces) -> None:
+        """A static triangle mesh prim ``/World/<name>`` (vertices [m] (V, 3), faces (F, 3))."""
+        if not _NAME.match(name) or name in ("balls", "instancer"):
+            raise ValueError(f"mesh name {name!r} is not a valid, free USD prim name")
+        v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError(f"mesh {name!r}: face indices out of range for {len(v)} vertices")
+        self.meshes[name] = (v, f)
+        with atomic_path(self.parts / f"mesh_{name}.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, vertices=v, faces=f)
+
+    def write_frame(self, frame: int, positions, radii, *, velocities=None, ids=None) -> None:
+        """Append one frame (time code ``frame``): positions [m] (n, 3), radii [m] (n,)."""
+        if self.closed:
+            raise ValueError("UsdWriter is closed")
+        frame = int(frame)
+        if self.last_frame is not None and frame <= self.last_frame:
+            raise ValueError(f"frames must increase: {frame} after {self.last_frame}")
+        x = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        r = np.asarray(radii, dtype=np.float64).reshape(-1)
+        n = len(x)
+        if r.shape != (n,):
+            raise ValueError(f"radii must have shape ({n},), got {r.shape}")
+        v = np.zeros((n, 3)) if velocities is None else np.asarray(velocities).reshape(n, 3)
+        ids = np.arange(n) if ids is None else np.asarray(ids).reshape(n)
+        if n:
+            lo = (x - r[:, None]).min(axis=0)
+            hi = (x + r[:, None]).max(axis=0)
+        else:
+            lo = hi = np.zeros(3)
+        key = f"        {frame}: "
+        pts = _vec3_text(x)
+        f = self._files
+        f["extent"].write(key + _vec3_text(np.stack([lo, hi])) + ",\n")
+        f["points"].write(key + pts + ",\n")
+        f["widths"].write(key + _scalar_text(2.0 * r) + ",\n")
+        f["velocities"].write(key + _vec3_text(v) + ",\n")
+        f["ids"].write(key + _scalar_text(ids.astype(np.int64), "%d") + ",\n")
+        if self.instancer:
+            f["i_positions"].write(key + pts + ",\n")
+            f["i_scales"].write(key + _vec3_text(np.repeat(r[:, None], 3, axis=1)) + ",\n")
+            f["i_proto"].write(key + _scalar_text(np.zeros(n, dtype=np.int64), "%d") + ",\n")
+            f["i_ids"].write(key + _scalar_text(ids.astype(np.int64), "%d") + ",\n")
+        if self.first_frame is None:
+            self.first_frame = frame
+        self.last_frame = frame
+
+    # -- checkpoint / resume ---------------------------------------------------------------------
+    def checkpoint(self) -> dict:
+        """Flush the streams; a dict (JSON-able) that :meth:`resume` restores the writer from."""
+        for fh in self._files.values():
+            fh.flush()
+            os.fsync(fh.fileno())
+        return {
+            "path": str(self.path),
+            "fps": self.fps,
+            "instancer": self.instancer,
+            "root": self.root,
+            "first_frame": self.first_frame,
+            "last_frame": self.last_frame,
+            "sizes": {k: fh.tell() for k, fh in self._files.items()},
+            "meshes": list(self.meshes),
+        }
+
+    @classmethod
+    def resume(cls, meta: dict) -> UsdWriter:
+        """Reopen a writer from :meth:`checkpoint`'s dict (frames after it are dropped)."""
+        parts = Path(meta["path"]).with_name(Path(meta["path"]).name + ".parts")
+        if not parts.is_dir():
+            raise ValueError(f"cannot resume USD output: {parts} is missing")
+        return cls(
+            meta["path"], fps=meta["fps"], instancer=meta["instancer"], root=meta["root"], _resume=meta
+        )
+
+    # -- assembly ----------------------------------------------------------------------------------
+    def close(self) -> Path:
+        """Assemble the stage atomically at ``path`` and remove the parts folder; returns the path."""
+        if self.closed:
+            return self.path
+        for fh in self._files.values():
+            fh.close()
+        start = 0 if self.first_frame is None else self.first_frame
+        end = start if self.last_frame is None else self.last_frame
+        meta = {"vdswarp": "granular", "frames": 0 if self.first_frame is None else end - start + 1}
+        with atomic_path(self.path) as tmp:
+            with open(tmp, "w", encoding="ascii") as out:
+                out.write(
+                    "#usda 1.0\n(\n"
+                    f'    defaultPrim = "{self.root}"\n'
+                    f"    startTimeCode = {start}\n"
+                    f"    endTimeCode = {end}\n"
+                    f"    timeCodesPerSecond = {self.fps:.9g}\n"
+                    f"    framesPerSecond = {self.fps:.9g}\n"
+                    "    metersPerUnit = 1\n"
+                    '    upAxis = "Z"\n'
+                    f"    customLayerData = {{\n        string vdswarp = '{json.dumps(meta)}'\n    }}\n"
+                    ")\n\n"
+                    f'def Xform "{self.root}"\n{{\n'
+                )
+                out.write('    def Points "balls"\n    {\n')
+                if self.instancer:
+                    out.write('        token visibility = "invisible"\n')
+                self._attr(out, "float3[] extent", "extent")
+                self._attr(out, "point3f[] points", "points")
+                out.write('        float[] widths (\n            interpolation = "vertex"\n        )\n')
+                self._attr(out, "float[] widths", "widths")
+                self._attr(out, "vector3f[] velocities", "velocities")
+                self._attr(out, "int64[] ids", "ids")
+                out.write("    }\n")
+                for name, (v, f) in self.meshes.items():
+                    lo, hi = (v.min(axis=0), v.max(axis=0)) if len(v) else (np.zeros(3), np.zeros(3))
+                    out.write(
+                        f'\n    def Mesh "{name}"\n    {{\n'
+                        f"        float3[] extent = {_vec3_text(np.stack([lo, hi]))}\n"
+                        f"        int[] faceVertexCounts = {_scalar_text(np.full(len(f), 3), '%d')}\n"
+                        f"        int[] faceVertexIndices = {_scalar_text(f, '%d')}\n"
+                        f"        point3f[] points = {_vec3_text(v)}\n"
+                        '        uniform token subdivisionScheme = "none"\n'
+                        "        color3f[] primvars:displayColor = [(0.7, 0.75, 0.8)]\n"
+                        "        float[] primvars:displayOpacity = [0.35]\n"
+                        "    }\n"
+                    )
+                if self.instancer:
+                    out.write(
+                        '\n    def PointInstancer "instancer"\n    {\n'
+                        f"        rel prototypes = </{self.root}/instancer/prototypes/sphere>\n"
+                    )
+                    self._attr(out, "point3f[] positions", "i_positions")
+                    self._attr(out, "float3[] scales", "i_scales")
+                    self._attr(out, "int[] protoIndices", "i_proto")
+                    self._attr(out, "int64[] ids", "i_ids")
+                    out.write(
+                        '        def Scope "prototypes"\n        {\n'
+                        '            def Sphere "sphere"\n            {\n'
+                        "                double radius = 1\n"
+                        "            }\n        }\n    }\n"
+                    )
+                out.write("}\n")
+        shutil.rmtree(self.parts, ignore_errors=True)
+        self.closed = True
+        return self.path
+
+    def _attr(self, out, decl: str, stream: str) -> None:
+        out.write(f"        {decl}.timeSamples = {{\n")
+        with open(self.parts / stream, encoding="ascii") as fh:
+            shutil.copyfileobj(fh, out, 1 << 20)
+        out.write("        }\n")
+
+    def abort(self) -> None:
+        """Close the streams without writing the stage (the parts folder stays for a resume)."""
+        for fh in self._files.values():
+            fh.close()
+        self.closed = True
