@@ -472,6 +472,35 @@ def corner_cell(m: wp.mat44d, dl: wp.vec4d, lo: wp.vec3d, hi: wp.vec3d, rmax: wp
 
 
 @wp.func
+def region_bits(
+    lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d,
+    RA2: wp.float64, RB2: wp.float64, RC2: wp.float64,
+    S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d,
+    big0: bool, big1: bool, big2: bool, big3: bool,
+    M0: wp.mat44d, M1: wp.mat44d, M2: wp.mat44d, M3: wp.mat44d,
+    D0: wp.vec4d, D1: wp.vec4d, D2: wp.vec4d, D3: wp.vec4d,
+    rmax: wp.float64, tail: bool, apex: wp.vec4d,
+    n1: wp.vec3d, h1: wp.float64, k1s: wp.float64, n2: wp.vec3d, h2: wp.float64, k2s: wp.float64, ra: wp.float64,
+) -> int:
+    """Which search regions may hold a candidate centre in the box [lo, hi]: bit 1 the arc's
+    pieces, bit 2 the tail wedge (see :func:`trace_edge`)."""
+    zero = wp.float64(0.0)
+    bits = int(0)
+    if box_dist2(lo, hi, A) <= RA2 and box_dist2(lo, hi, B) <= RB2 and box_dist2(lo, hi, C) <= RC2:
+        if ((cell_near(lo, hi, S0, rmax) and (not big0 or corner_cell(M0, D0, lo, hi, rmax)))
+                or (cell_near(lo, hi, S1, rmax) and (not big1 or corner_cell(M1, D1, lo, hi, rmax)))
+                or (cell_near(lo, hi, S2, rmax) and (not big2 or corner_cell(M2, D2, lo, hi, rmax)))
+                or (cell_near(lo, hi, S3, rmax) and (not big3 or corner_cell(M3, D3, lo, hi, rmax)))):
+            bits = 1
+    if tail:
+        if (cell_near(lo, hi, apex, rmax)
+                or box_max_dot(lo, hi, n1) - h1 > k1s * ra - wp.max(k1s, zero) * rmax
+                or box_max_dot(lo, hi, n2) - h2 > k2s * ra - wp.max(k2s, zero) * rmax):
+            bits = bits | 2
+    return bits
+
+
+@wp.func
 def box_max_dot(lo: wp.vec3d, hi: wp.vec3d, n: wp.vec3d) -> wp.float64:
     """max over the box of n . x"""
     return (wp.max(n[0] * lo[0], n[0] * hi[0]) + wp.max(n[1] * lo[1], n[1] * hi[1])
@@ -609,31 +638,40 @@ def trace_edge(
         best_e = int(-1)
         best_t = zero
         best_mu = zero
-        for kk in range(k0, k1 + 1):
-            for jj in range(j0, j1 + 1):
-                for ii in range(i0, i1 + 1):
+        bi0 = i0 / 4
+        bj0 = j0 / 4
+        bk0 = k0 / 4
+        bi1 = i1 / 4
+        bj1 = j1 / 4
+        bk1 = k1 / 4
+        if i1 < i0:
+            bi1 = bi0 - 1
+        apex = wp.vec4d(Papex[0], Papex[1], Papex[2], t_end)
+        for kb in range(bk0, bk1 + 1):
+          for jb in range(bj0, bj1 + 1):
+            for ib in range(bi0, bi1 + 1):
+              ci0 = wp.max(i0, ib * 4)
+              ci1 = wp.min(i1, ib * 4 + 3)
+              cj0 = wp.max(j0, jb * 4)
+              cj1 = wp.min(j1, jb * 4 + 3)
+              ck0 = wp.max(k0, kb * 4)
+              ck1 = wp.min(k1, kb * 4 + 3)
+              blo = g.lower + wp.vec3d(wp.float64(ci0) * g.h, wp.float64(cj0) * g.h, wp.float64(ck0) * g.h)
+              bhi = g.lower + wp.vec3d(wp.float64(ci1 + 1) * g.h, wp.float64(cj1 + 1) * g.h, wp.float64(ck1 + 1) * g.h)
+              if region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
+                             M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra) == 0:
+                  continue
+              for kk in range(ck0, ck1 + 1):
+                for jj in range(cj0, cj1 + 1):
+                  for ii in range(ci0, ci1 + 1):
                     clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
                     chi = clo + wp.vec3d(g.h, g.h, g.h)
-                    in_arc = True
-                    if box_dist2(clo, chi, A) > RA2:
-                        in_arc = False
-                    elif box_dist2(clo, chi, B) > RB2:
-                        in_arc = False
-                    elif box_dist2(clo, chi, C) > RC2:
-                        in_arc = False
-                    else:
-                        in_arc = ((cell_near(clo, chi, S0, rmax) and (not big0 or corner_cell(M0, D0, clo, chi, rmax)))
-                                  or (cell_near(clo, chi, S1, rmax) and (not big1 or corner_cell(M1, D1, clo, chi, rmax)))
-                                  or (cell_near(clo, chi, S2, rmax) and (not big2 or corner_cell(M2, D2, clo, chi, rmax)))
-                                  or (cell_near(clo, chi, S3, rmax) and (not big3 or corner_cell(M3, D3, clo, chi, rmax))))
-                    in_tail = False
-                    if tail:
-                        apex = wp.vec4d(Papex[0], Papex[1], Papex[2], t_end)
-                        in_tail = (cell_near(clo, chi, apex, rmax)
-                                   or box_max_dot(clo, chi, n1) - h1 > k1s * ra - wp.max(k1s, zero) * rmax
-                                   or box_max_dot(clo, chi, n2) - h2 > k2s * ra - wp.max(k2s, zero) * rmax)
-                    if not (in_arc or in_tail):
+                    bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
+                                       M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
+                    if bits == 0:
                         continue
+                    in_arc = (bits & 1) != 0
+                    in_tail = (bits & 2) != 0
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         e = g.cell_balls[q]
@@ -830,10 +868,12 @@ def slide_face(
     p0: wp.vec3d,
     t0: wp.float64,
     w: wp.vec3d,
+    r_cap: wp.float64,
 ) -> wp.vec4d:
     """Slide the empty sphere tangent to i and j from p0 along the face, in the plane through
     c_i, c_j and direction w, to the first third ball. Returns (c, t, mu-unused, y) with c = -1
-    when the face is unbounded that way."""
+    when no third ball is met within the search radius ``r_cap`` (the seed then tries another
+    direction; only a certified first contact is ever returned)."""
     A = centers[i]
     B = centers[j]
     ra = radii[i]
@@ -893,9 +933,9 @@ def slide_face(
                 return wp.vec4d(wp.float64(bc), bt, wp.float64(0.0), best)
             R = wp.min(wp.max(need * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
         else:
-            if R >= r_all:
+            if R >= r_cap:
                 break
-            R = wp.min(R * two, r_all)
+            R = wp.min(R * two, r_cap)
     return wp.vec4d(wp.float64(-1.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
 
 
@@ -940,7 +980,11 @@ def seed_edges(
             w = w2
         elif k == 3:
             w = -w2
-        r = slide_face(g, centers, radii, active, rmax, r_all, i, j, p0, t0, w)
+        # a seed may come from any direction: look near first, everywhere only in the last one
+        r_cap = r_all
+        if k < 3:
+            r_cap = wp.min(r_all, wp.float64(4.0) * (radii[i] + rmax + wp.max(t0, wp.float64(0.0))) + wp.float64(4.0) * g.h)
+        r = slide_face(g, centers, radii, active, rmax, r_all, i, j, p0, t0, w, r_cap)
         c = int(r[0])
         if c >= 0:
             tri = make_trisector(A, radii[i], B, radii[j], centers[c], radii[c])
