@@ -3,7 +3,7 @@
 The granular step (``vdswarp/granular.py``) takes its contact candidates from the Voronoi diagram of
 the balls and resolves overlaps in vectorised numpy. ``find_overlaps`` is the independent
 certificate run at the end of every step: every pair ``i < j`` with ``r_i + r_j - |x_i - x_j| > tol``
-found on a ``wp.HashGrid`` (query radius ``r_i + r_max``) is written out, so a pair the diagram
+found on a ``wp.HashGrid`` (query radius ``r_i + r_max + max(0, -tol)``; a negative ``tol`` lists pairs within reach) is written out, so a pair the diagram
 did not list cannot survive unnoticed. ``project_walls`` applies the walls of ``kernels/collide.py``
 to positions alone, between the separation passes.
 """
@@ -43,8 +43,8 @@ def find_overlaps(
         i = tid
     xi = x[i]
     ri = radius[i]
-    query = wp.hash_grid_query(grid, xi, ri + r_max)
-    j = int(0)
+    query = wp.hash_grid_query(grid, xi, ri + r_max + wp.max(0.0, -tol))
+    j = int(0)  # noqa: UP018 (a dynamic Warp variable)
     while wp.hash_grid_query_next(query, j):
         if j > i:
             if pair_overlap(xi, ri, x[j], radius[j]) > tol:

@@ -63,17 +63,17 @@ def render_pixels(
     sx = (2.0 * (float(px) + 0.5) / float(width) - 1.0) * tan_half * aspect
     sy = (1.0 - 2.0 * (float(py) + 0.5) / float(height)) * tan_half
     d = wp.normalize(fwd + right * sx + up * sy)
-    t_best = float(1.0e30)
-    hit = int(-1)
+    t_best = float(1.0e30)  # noqa: UP018
+    hit = int(-1)  # noqa: UP018
     query = wp.bvh_query_ray(bvh, eye, d)
-    k = int(0)
+    k = int(0)  # noqa: UP018 (a dynamic Warp variable)
     while wp.bvh_query_next(query, k):
         t = ray_sphere(eye, d, centers[k], radii[k])
         if t > 0.0 and t < t_best:
             t_best = t
             hit = k
     col = wp.vec3(0.93, 0.95, 0.98)  # sky
-    t_floor = float(1.0e30)
+    t_floor = float(1.0e30)  # noqa: UP018
     if d[2] < 0.0:
         t_floor = (ground - eye[2]) / d[2]
     if hit >= 0:

@@ -1,0 +1,152 @@
+"""Granular step: overlap resolution and contact impulses checked by brute force (not the diagram)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdswarp.granular import (
+    GranularParams,
+    GranularSolver,
+    candidate_pairs,
+    granular_sph_params,
+    resolve_overlaps,
+    update_diagram,
+)
+from vdswarp.sph import SPHModel, random_block
+
+
+def brute_pairs(x, r, tol=0.0):
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    ov = r[:, None] + r[None] - d
+    i, j = np.nonzero(np.triu(ov > tol, 1))
+    return np.column_stack([i, j]), ov
+
+
+def max_ov(x, r):
+    _, ov = brute_pairs(x, r)
+    np.fill_diagonal(ov, -np.inf)
+    return max(0.0, float(ov.max()))
+
+
+def test_head_on_pair_touches_and_reflects():
+    p = np.array([[0.0, 0, 0], [0.03, 0, 0]])
+    v = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    x1 = p + 0.01 * v  # 2 cm apart centre to centre, radii 1.5 cm: overlap 1 cm
+    r = np.array([0.015, 0.015])
+    m = np.array([1.0, 3.0])
+    gp = GranularParams(restitution=0.5, friction=0.0)
+    x, vn, info = resolve_overlaps(p, x1, v, r, m, np.array([[0, 1]]), params=gp)
+    d = np.linalg.norm(x[0] - x[1])
+    assert d >= 0.03 - 1e-6 * 0.015 and d < 0.03 * (1 + 1e-3)
+    # relative normal velocity reversed and scaled by e; momentum conserved
+    assert np.isclose((vn[0] - vn[1])[0], -0.5 * 2.0, rtol=1e-9)
+    np.testing.assert_allclose(m @ vn, m @ v, atol=1e-12)
+    assert info["contacts"] == 1
+
+
+def test_friction_never_reverses_sliding_and_never_adds_energy():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        p = np.array([[0.0, 0, 0], [0.02 + 1e-4, 0, 0]])
+        v = rng.normal(size=(2, 3))
+        v[0, 0], v[1, 0] = abs(v[0, 0]) + 0.5, -abs(v[1, 0]) - 0.5
+        x1 = p + 0.004 * v
+        r = np.array([0.01, 0.01])
+        m = rng.uniform(0.5, 2.0, 2)
+        x, vn, _ = resolve_overlaps(p, x1, v, r, m, np.array([[0, 1]]), params=GranularParams(friction=0.5))
+        ke0 = 0.5 * (m * (v**2).sum(1)).sum()
+        ke1 = 0.5 * (m * (vn**2).sum(1)).sum()
+        assert ke1 <= ke0 * (1 + 1e-12)
+        t0 = (v[0] - v[1])[1:]
+        t1 = (vn[0] - vn[1])[1:]
+        assert np.dot(t0, t1) >= -1e-12  # tangential slip not reversed
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_cluster_resolved_exactly(seed):
+    rng = np.random.default_rng(seed)
+    p, r = random_block((0, 0, 0), (0.05, 0.05, 0.05), 300, radius=(0.001, 0.004), seed=seed)
+    x1 = p + rng.normal(scale=0.0015, size=p.shape)
+    m = r**3
+    pairs, _ = brute_pairs(x1, r, -0.01)  # every pair within 1 cm: a superset of any contact
+    x, v, info = resolve_overlaps(p, x1, np.zeros_like(p), r, m, pairs)
+    assert info["converged"]
+    x32 = x.astype(np.float32).astype(np.float64)
+    assert max_ov(x32, r) <= 1e-6 * r.min()
+    assert max_ov(x1, r) > 1e-4  # the input really overlapped
+
+
+def _box_solver(contacts, n=150, seed=0):
+    x, r = random_block((0.0, 0.0, 0.02), (0.04, 0.04, 0.06), n, radius=(0.0015, 0.003), seed=seed)
+    params = granular_sph_params(0.00225)
+    model = SPHModel(params, box=((0.0, 0.0, 0.0), (0.04, 0.04, 0.08)), device="cpu")
+    state = model.state(x, radii=r)
+    return model, state, GranularSolver(model, GranularParams(contacts=contacts))
+
+
+def _energy(state, g=9.81):
+    x = state.positions.numpy().astype(np.float64)
+    v = state.velocities.numpy().astype(np.float64)
+    m = state.masses.numpy().astype(np.float64)
+    return float(0.5 * (m * (v**2).sum(1)).sum() + (m * g * x[:, 2]).sum())
+
+
+@pytest.mark.parametrize("contacts", ["diagram", "grid"])
+def test_steps_keep_invariants_and_lose_energy(contacts):
+    model, state, solver = _box_solver(contacts)
+    r = state.radii.numpy().astype(np.float64)
+    e0 = _energy(state)
+    scale = float(state.masses.numpy().sum()) * 9.81 * float(r.max())
+    for _ in range(24):
+        st = solver.step(state, 1.0 / 120.0)
+        x = state.positions.numpy().astype(np.float64)
+        assert np.isfinite(x).all()
+        assert max_ov(x, r) <= 1e-6 * r.min()
+        lo, hi = model.box
+        assert ((x >= lo + r[:, None] - 1e-6) & (x <= hi - r[:, None] + 1e-6)).all()
+        assert st["missed_pairs"] == 0 or contacts == "grid"
+    assert st["contacts"] > 0  # the balls landed
+    assert _energy(state) <= e0 + 0.01 * scale
+    assert set(solver.timers.seconds) >= {"sph", "diagram", "resolve", "walls", "to_host", "to_device"}
+
+
+def test_diagram_candidates_contain_all_overlaps():
+    rng = np.random.default_rng(3)
+    p, r = random_block((0, 0, 0), (0.04, 0.04, 0.04), 200, radius=(0.001, 0.004), seed=3)
+    x1 = p + rng.normal(scale=0.0005, size=p.shape)
+    d, mode = update_diagram(None, x1, r)
+    assert mode == "build"
+    cand = {tuple(q) for q in candidate_pairs(d)}
+    over, _ = brute_pairs(x1, r)
+    assert len(over) > 0
+    assert {tuple(q) for q in over} <= cand
+
+
+def test_update_falls_back_to_build():
+    class NoUpdate:
+        num_balls = 3
+        radii = np.ones(3)
+
+        def update(self, c):
+            raise NotImplementedError
+
+    d, mode = update_diagram(NoUpdate(), np.eye(3) * 5, np.ones(3))
+    assert mode == "build" and d.num_balls == 3
+
+
+def test_certificate_matches_brute_force():
+    model, state, solver = _box_solver("grid", n=120)
+    x = state.positions.numpy().astype(np.float64)
+    r = state.radii.numpy().astype(np.float64)
+    got = {tuple(q) for q in solver.certify(state, -0.002)}
+    want = {tuple(q) for q in brute_pairs(x.astype(np.float32).astype(np.float64), r, -0.002)[0]}
+    assert got == want and len(want) > 0
+
+
+@pytest.mark.parametrize(
+    "kw", [{"restitution": 1.5}, {"friction": -1}, {"sph_substeps": 0}, {"contacts": "kdtree"}, {"tolerance": 0}]
+)
+def test_bad_params_raise(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        GranularParams(**kw)
