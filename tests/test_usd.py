@@ -1,0 +1,77 @@
+"""USD writer: reopened with pxr (time samples, widths, bounds, units), atomic output, resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+from vdswarp.usd import UsdWriter
+
+
+def _frames(k, n=20, seed=0):
+    rng = np.random.default_rng(seed)
+    return [rng.uniform(-1, 1, (n, 3)) for _ in range(k)], rng.uniform(0.01, 0.1, n)
+
+
+def test_points_time_samples_widths_bounds_units(tmp_path):
+    import trimesh
+
+    out = tmp_path / "a.usd"
+    xs, r = _frames(3)
+    w = UsdWriter(out, fps=24.0, instancer=True)
+    w.add_mesh("box", trimesh.creation.box().vertices, trimesh.creation.box().faces)
+    for k, x in enumerate(xs):
+        w.write_frame(k, x, r, velocities=x * 2)
+        assert not out.exists()  # appears only at the end
+    w.close()
+    assert not (tmp_path / "a.usd.parts").exists()
+    st = Usd.Stage.Open(str(out))
+    assert UsdGeom.GetStageMetersPerUnit(st) == 1.0 and UsdGeom.GetStageUpAxis(st) == "Z"
+    assert st.GetTimeCodesPerSecond() == 24.0
+    assert (st.GetStartTimeCode(), st.GetEndTimeCode()) == (0, 2)
+    pts = UsdGeom.Points(st.GetPrimAtPath("/World/balls"))
+    assert pts.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0]
+    np.testing.assert_allclose(np.array(pts.GetWidthsAttr().Get(1)), 2 * r, rtol=1e-6)
+    np.testing.assert_allclose(np.array(pts.GetPointsAttr().Get(2)), xs[2], atol=1e-6)
+    np.testing.assert_allclose(np.array(pts.GetVelocitiesAttr().Get(0)), 2 * xs[0], atol=1e-6)
+    assert list(pts.GetIdsAttr().Get(0)) == list(range(20))
+    bb = UsdGeom.BBoxCache(1, ["default"]).ComputeWorldBound(pts.GetPrim()).ComputeAlignedRange()
+    np.testing.assert_allclose(np.array(bb.GetMin()), (xs[1] - r[:, None]).min(0), atol=1e-6)
+    np.testing.assert_allclose(np.array(bb.GetMax()), (xs[1] + r[:, None]).max(0), atol=1e-6)
+    assert UsdGeom.Mesh(st.GetPrimAtPath("/World/box")).GetFaceVertexCountsAttr().Get() is not None
+    inst = UsdGeom.PointInstancer(st.GetPrimAtPath("/World/instancer"))
+    assert inst.GetPositionsAttr().GetTimeSamples() == [0.0, 1.0, 2.0]
+
+
+def test_resume_writes_the_same_file(tmp_path):
+    xs, r = _frames(5)
+    a = tmp_path / "a.usda"
+    w = UsdWriter(a, fps=30)
+    for k, x in enumerate(xs):
+        w.write_frame(k, x, r)
+    w.close()
+    b = tmp_path / "b.usda"
+    w = UsdWriter(b, fps=30)
+    for k in range(3):
+        w.write_frame(k, xs[k], r)
+    meta = w.checkpoint()
+    w.write_frame(3, xs[3] + 1.0, r)  # written after the checkpoint: lost on resume
+    w.abort()
+    w = UsdWriter.resume(meta)
+    for k in range(3, 5):
+        w.write_frame(k, xs[k], r)
+    w.close()
+    assert a.read_text() == b.read_text()
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="must end in"):
+        UsdWriter(tmp_path / "x.txt", fps=30)
+    with pytest.raises(ValueError, match="fps"):
+        UsdWriter(tmp_path / "x.usd", fps=0)
+    w = UsdWriter(tmp_path / "x.usd", fps=30)
+    w.write_frame(1, np.zeros((1, 3)), np.ones(1))
+    with pytest.raises(ValueError, match="increase"):
+        w.write_frame(1, np.zeros((1, 3)), np.ones(1))
+    w.abort()
