@@ -737,13 +737,21 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
     elif algorithm == "dense":
         scaffold = np.zeros((0, 3))
     else:
-        scaffold = _boundary_scaffold(container, max(2 * rmin, size / 12))
+        scaffold = _boundary_scaffold(container, max(2 * rmin, size / 12), rng)
     m = len(scaffold)
     balls_c = np.zeros((0, 3))
     balls_r = np.zeros(0)
     if m == 0:  # start from the largest inscribed ball
-        balls_c = container.center()[None]
-        balls_r = np.array([rcap if not equal else rmin])
+        # largest inscribed ball, moved off the symmetry centre by ~1e-3 of the size: exact mirror
+        # symmetry makes five or more balls tangent to one empty sphere everywhere (degenerate
+        # diagrams, many times slower to trace); the shift breaks it at a negligible cost
+        r0 = rcap if not equal else rmin
+        shift = rng.uniform(-1, 1, 3) * 1e-3 * size
+        if container.cyl_radius is not None:
+            shift[:2] *= 0.5
+        r0 = min(r0, float(container.clearance((container.center() + shift)[None])[0]) - tol)
+        balls_c = (container.center() + shift)[None]
+        balls_r = np.array([r0])
     d = None
     n_old = 0
     rows = []
@@ -848,27 +856,31 @@ def _mesh_push(container, index, P, rho, gap, clr, away, rcap, tol, steps=6):
     return best_p, best_r
 
 
-def _boundary_scaffold(container, h):
-    """Zero-radius start generators on the boundary of a box or cylinder, spacing about h."""
+def _boundary_scaffold(container, h, rng):
+    """Zero-radius start generators on the boundary of a box or cylinder, about one per h^2, drawn
+    uniformly at random (a regular grid makes the diagram degenerate and slow to trace)."""
     if isinstance(container, Box):
-        axes = [np.linspace(0, L, max(2, int(round(L / h)) + 1)) for L in container.hi]
-        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        on = ((g <= 0) | (g >= container.hi)).any(axis=1)
-        return g[on]
+        L = container.hi
+        pts = []
+        for a in range(3):
+            b, c = [k for k in range(3) if k != a]
+            k = max(4, int(round(L[b] * L[c] / h**2)))
+            for side in (0.0, L[a]):
+                p = np.empty((k, 3))
+                p[:, a] = side
+                p[:, b] = rng.uniform(0, L[b], k)
+                p[:, c] = rng.uniform(0, L[c], k)
+                pts.append(p)
+        return np.concatenate(pts)
     R, H = container.cyl_radius, container.height
-    pts = []
-    zs = np.linspace(0, H, max(2, int(round(H / h)) + 1))
-    na = max(8, int(round(2 * np.pi * R / h)))
-    ang = np.arange(na) * 2 * np.pi / na
-    for z in zs:
-        pts.append(np.column_stack([R * np.cos(ang), R * np.sin(ang), np.full(na, z)]))
-    rr = np.arange(h, R, h)
+    k = max(8, int(round(2 * np.pi * R * H / h**2)))
+    a = rng.uniform(0, 2 * np.pi, k)
+    pts = [np.column_stack([R * np.cos(a), R * np.sin(a), rng.uniform(0, H, k)])]
+    k = max(4, int(round(np.pi * R * R / h**2)))
     for z in (0.0, H):
-        pts.append(np.array([[0, 0, z]]))
-        for ri in rr:
-            k = max(6, int(round(2 * np.pi * ri / h)))
-            a = np.arange(k) * 2 * np.pi / k
-            pts.append(np.column_stack([ri * np.cos(a), ri * np.sin(a), np.full(k, z)]))
+        rr = R * np.sqrt(rng.uniform(0, 1, k))
+        a = rng.uniform(0, 2 * np.pi, k)
+        pts.append(np.column_stack([rr * np.cos(a), rr * np.sin(a), np.full(k, z)]))
     return np.concatenate(pts)
 
 
