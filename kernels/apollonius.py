@@ -48,6 +48,7 @@ class Trisector:
     beta: wp.float64
     gamma: wp.float64
     tmin: wp.float64  # smallest admissible radius: -min(r_a, r_b, r_c)
+    scale: wp.float64  # length scale of the triple (for relative tolerances)
     tc: wp.float64  # ellipse: centre value of t
     at: wp.float64  # ellipse: half range of t
     mu_ax: wp.float64  # ellipse: half range of mu
@@ -88,6 +89,7 @@ def make_trisector(
     BB = wp.dot(Bp, Bp)
     CC = wp.dot(Cp, Cp)
     BC = wp.dot(Bp, Cp)
+    tri.scale = wp.sqrt(wp.max(BB, CC)) + ra + rb + rc
     if nn <= wp.float64(1.0e-24) * BB * CC:
         return tri
     hB = half * (BB - rb * rb + ra * ra)
@@ -119,7 +121,7 @@ def make_trisector(
         tri.at = wp.sqrt(gmax / (-alpha))
         tri.mu_ax = wp.sqrt(gmax)
         # the whole ellipse must have admissible radii (t >= -min r); otherwise no trisector
-        if tri.tc - tri.at < tri.tmin - wp.float64(1.0e-12) * (one + wp.abs(tri.tmin)):
+        if tri.tc - tri.at < tri.tmin - wp.float64(1.0e-12) * (tri.scale + wp.abs(tri.tmin)):
             return tri
         tri.kind = TRI_ELLIPSE
     return tri
@@ -170,11 +172,11 @@ def trisector_tangent(tri: Trisector, t: wp.float64, mu: wp.float64) -> wp.vec3d
 @wp.func
 def root_admissible(tri: Trisector, t: wp.float64, rmin4: wp.float64) -> bool:
     one = wp.float64(1.0)
-    if t + rmin4 < -wp.float64(1.0e-12) * (one + wp.abs(t)):
+    if t + rmin4 < -wp.float64(1.0e-12) * (tri.scale + wp.abs(t)):
         return False
     if tri.kind == TRI_OPEN:
         # the other branch of the squared equation has alpha t + beta < 0
-        if tri.alpha * t + tri.beta < -wp.float64(1.0e-9) * (one + wp.abs(tri.beta)):
+        if tri.alpha * t + tri.beta < -wp.float64(1.0e-9) * (tri.scale + wp.abs(tri.beta)):
             return False
     return True
 
@@ -526,6 +528,7 @@ def trace_edge(
     r_all: wp.float64,
     r_guess: wp.float64,
 ) -> TraceResult:
+    t_far = wp.float64(1000.0) * r_all
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
     ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an
@@ -557,7 +560,7 @@ def trace_edge(
     eps_s = wp.float64(1.0e-10)
     sc = wp.float64(1.0)
     if tri.kind == TRI_OPEN:
-        sc = one + wp.abs(s0)
+        sc = tri.scale + wp.abs(s0)
     # initial arc length guess in parameter units
     D = r_guess + rmax + wp.float64(0.5) * wp.max(t0, zero)
     if tri.kind == TRI_ELLIPSE:
@@ -733,6 +736,8 @@ def trace_edge(
                                 if wp.dot(ue - ua, tg) >= zero:
                                     continue
                                 dl = zero
+                            if tr > t_far:
+                                continue  # beyond the far radius: at infinity
                             if dl < best:
                                 second = best
                                 best = dl
@@ -759,6 +764,8 @@ def trace_edge(
             D = wp.min(full, D * two)
         else:
             D = D * two + r_guess
+            if trisector_t_at(tri, s0 + dir * D) > t_far and dir * trisector_mu_at(tri, s0 + dir * D) > zero:
+                return res  # the arc reaches the far radius: an unbounded edge
             if trisector_t_at(tri, s0 + dir * D) > t_tail and dir * trisector_mu_at(tri, s0 + dir * D) > zero and tri.alpha > wp.float64(1.0e-6):
                 tail = True
     return res
@@ -921,7 +928,7 @@ def slide_face(
                                 continue
                             p = trisector_point(tri, tr, roots[2 * s + 1])
                             y = wp.dot(p - p0, w)
-                            if y <= wp.float64(1.0e-12) * (one + wp.abs(t0)):
+                            if y <= wp.float64(1.0e-12) * (ra + rb + wp.length(B - A) + wp.abs(t0)):
                                 continue
                             if y < best:
                                 best = y
@@ -1176,7 +1183,7 @@ def canonicalize_vertices(
         res = wp.float64(0.0)
         for k in range(4):
             res = wp.max(res, wp.abs(wp.length(pq - centers[q[k]]) - radii[q[k]] - tt))
-        if res > wp.float64(1.0e-7) * (wp.float64(1.0) + wp.abs(tt)):
+        if res > wp.float64(1.0e-7) * (tri.scale + wp.abs(tt)):
             return
         p_out[i] = pq
         t_out[i] = tt
@@ -1418,6 +1425,6 @@ def vertices_entered(
                     e = g.cell_balls[q]
                     if e < first_new or active[e] == 0:
                         continue
-                    if wp.length(centers[e] - P) - radii[e] < t - wp.float64(1.0e-12) * (wp.float64(1.0) + wp.abs(t)):
+                    if wp.length(centers[e] - P) - radii[e] < t - wp.float64(1.0e-12) * (rmax + wp.abs(t)):
                         entered[v] = 1
                         return

@@ -29,7 +29,15 @@ Degenerate input (five or more balls tangent to one empty sphere, as on cubic or
 tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
 reports each distinct empty sphere once, with all its generators (``vertex_generators``) and its
 four smallest generator indices in ``vertex_balls``; ``vertex_degree`` > 4 marks such a vertex.
-Spheres closer than ``1e-9 * (1 + |t|)`` in centre and radius are the same sphere.
+Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same sphere.
+
+Far radius: an empty sphere larger than 1000 times the extent of the ball set (``r_all``, the
+box diagonal plus twice the largest radius) is numerically a half-space in float64 (its tangency
+residual is ~1e-10 of the extent); it is treated as at infinity, so an edge that reaches it is
+reported as unbounded. Voronota's GFP reference (largest sphere 6461 for an extent of ~90) lies
+well inside this limit; balls resting on a plane (granular scenes) produce spheres of 1e6 x the
+extent under the plane, which this rule drops.
+
 
 Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
 edge's triple, in a closed edge, and each seed pair. In degenerate input pairs that meet only in an
@@ -697,8 +705,8 @@ def _merge_degenerate(table: _VertexTable, n: int):
     if len(cand) == 0:
         return gid
     # include every vertex sharing a (rounded) sphere with a degenerate one
-    scale = 1.0 + np.abs(table.t) + np.abs(table.p).max(axis=1)
-    tol = 1e-9 * scale
+    rscale = float(np.abs(table.t).max()) if len(table.t) else 1.0
+    tol = 1e-9 * (np.abs(table.t) + 1e-3 * rscale) + 1e-13 * np.abs(table.p).max(axis=1)
     key = np.round(np.column_stack([table.p, table.t]) / (tol[:, None] * 4.0 + 1e-300)).astype(np.int64)
     # group by exact rounded key
     order = np.lexsort(key.T[::-1])
