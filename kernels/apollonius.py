@@ -30,6 +30,8 @@ import warp as wp
 
 F64_INF = wp.constant(wp.float64(1.0e300))
 TWO_PI = wp.constant(wp.float64(6.283185307179586))
+#: empty spheres larger than FAR_FACTOR x the extent of the balls count as at infinity
+FAR_FACTOR = wp.constant(wp.float64(1.0e4))
 
 # kinds of a trisector
 TRI_NONE = wp.constant(0)
@@ -528,7 +530,7 @@ def trace_edge(
     r_all: wp.float64,
     r_guess: wp.float64,
 ) -> TraceResult:
-    t_far = wp.float64(1000.0) * r_all
+    t_far = FAR_FACTOR * r_all
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
     ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an

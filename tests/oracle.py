@@ -63,10 +63,19 @@ def tangent_spheres(c, r, q):
     return np.concatenate(rows), np.concatenate(P), np.concatenate(T)
 
 
+#: the diagram's far rule: spheres larger than this factor times the extent are at infinity
+FAR_FACTOR = 1.0e4
+
+
 def brute_vertices(c, r, tol=1e-9):
-    """(quads (V, 4) sorted rows, centres (V, 3), radii (V,)) sorted by quadruple then radius."""
+    """(quads (V, 4) sorted rows, centres (V, 3), radii (V,)) sorted by quadruple then radius.
+
+    Spheres larger than FAR_FACTOR x (diagonal of the centres' box + 2 max radius) are dropped,
+    the documented far rule of :mod:`vdswarp.voronoi`.
+    """
     c = np.asarray(c, float)
     r = np.asarray(r, float)
+    far = FAR_FACTOR * (np.linalg.norm(np.ptp(c, axis=0)) + 2.0 * r.max()) if len(r) else np.inf
     hid = hidden_mask(c, r)
     vis = np.nonzero(~hid)[0]
     if len(vis) < 4:
@@ -80,6 +89,7 @@ def brute_vertices(c, r, tol=1e-9):
         empty = f.min(axis=1) >= -tol * (1.0 + np.abs(T[sl]))
         g = np.abs(np.linalg.norm(c[q[rows[sl]]] - P[sl, None], axis=2) - r[q[rows[sl]]] - T[sl, None])
         keep[sl] = empty & (g.max(axis=1) < 1e-7 * (1 + np.abs(T[sl])))
+    keep &= T <= far
     qq, pp, tt = q[rows[keep]], P[keep], T[keep]
     order = np.lexsort((tt, qq[:, 3], qq[:, 2], qq[:, 1], qq[:, 0]))
     return qq[order], pp[order], tt[order]

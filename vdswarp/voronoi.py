@@ -31,12 +31,12 @@ reports each distinct empty sphere once, with all its generators (``vertex_gener
 four smallest generator indices in ``vertex_balls``; ``vertex_degree`` > 4 marks such a vertex.
 Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same sphere.
 
-Far radius: an empty sphere larger than 1000 times the extent of the ball set (``r_all``, the
-box diagonal plus twice the largest radius) is numerically a half-space in float64 (its tangency
+Far radius: an empty sphere larger than 10^4 times the extent of the ball set (``r_all``, the
+diagonal of the centres' box plus twice the largest radius) is numerically a half-space in float64 (its tangency
 residual is ~1e-10 of the extent); it is treated as at infinity, so an edge that reaches it is
 reported as unbounded. Voronota's GFP reference (largest sphere 6461 for an extent of ~90) lies
-well inside this limit; balls resting on a plane (granular scenes) produce spheres of 1e6 x the
-extent under the plane, which this rule drops.
+well inside this limit; balls resting on a plane (granular scenes) produce spheres of 1e5-1e7 x
+the extent under the plane, where tracing in float64 would be noise, and this rule drops them.
 
 
 Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
@@ -100,7 +100,7 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     a_balls = wp.array(order.astype(np.int32), dtype=int, device=device)
     g.cell_start = a_start
     g.cell_balls = a_balls
-    r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max()) + 2.0 * h
+    r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max())
     return _Grid(g, (a_start, a_balls), float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
 
