@@ -73,7 +73,12 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60
     g.add_argument("--preview", default=None, help="PNG of the last frame (default: OUT.png)")
     g.add_argument("--no-preview", action="store_true", help="write no PNG")
     g.add_argument("--instancer", action="store_true", help="also write a PointInstancer of spheres")
-    g.add_argument("--contacts", choices=("diagram", "grid"), default="diagram", help="contact candidates")
+    g.add_argument(
+        "--contacts",
+        choices=("diagram", "grid"),
+        default="grid",
+        help="contact candidates: the Voronoi diagram, or a hash grid (default grid while voronoi.build can stall)",
+    )
     g.add_argument("--checkpoint-every", type=int, default=0, help="checkpoint every N frames (0: never)")
     g.add_argument("--resume", action="store_true", help="continue from OUT.ckpt.npz")
 
