@@ -23,7 +23,7 @@ def main(argv=None):
     p.add_argument("--contacts", choices=("diagram", "grid"), default="grid")
     a = p.parse_args(argv)
     phases = ("sph", "to_host", "diagram", "resolve", "walls", "to_device")
-    print(f"| balls | contacts | s/step | " + " | ".join(phases) + " | contacts/step |")
+    print("| balls | contacts | s/step | " + " | ".join(phases) + " | contacts/step |")
     print("|---" * (len(phases) + 4) + "|")
     for n in a.sizes:
         ns = argparse.Namespace(balls=n, r_max=0.004, ratio=2.0, seed=0, device=a.device)

@@ -17,8 +17,9 @@ SMALL = {"cup": 150, "plane": 100, "cube": 120, "cylinder": 156, "bunny": 120}
 
 
 def _args(mod, tmp_path, name, frames=3, contacts="diagram", extra=()):
-    from vdswarp.scenes._common import add_common_arguments
     import argparse
+
+    from vdswarp.scenes._common import add_common_arguments
 
     p = argparse.ArgumentParser()
     mod.add_arguments(p)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from ..granular import GranularParams, granular_sph_params
 from ..sph import SPHModel, random_block
 from ._common import Scene, scene_main
