@@ -136,6 +136,26 @@ def test_box_different_radii_valid(L):
     assert _no_overlap(res.centers, res.radii)
 
 
+@pytest.mark.parametrize("D, H", [(20.0, 20.0), (16.0, 24.0)])
+def test_cylinder_different_radii_dense_valid_and_saturated(D, H):
+    """Different radii in a cylinder: the first (inscribed) ball alone has no Voronoi edge or face,
+    so the first wall candidates are ball + plane + cylinder wall on meridian planes; the packing
+    must go on past that ball, stay valid and leave no void that holds a ball of rmin."""
+    rmin = 1.5
+    res = packing.pack(packing.Cylinder(D, H), rmin=rmin)
+    assert res.stats["count"] > 10
+    assert res.radii.min() >= rmin * (1 - REL)
+    assert _inside_cylinder(res.centers, res.radii, D, H)
+    assert _no_overlap(res.centers, res.radii)
+    # saturation by brute force on random points: no point clears rmin from the walls and balls
+    rng = np.random.default_rng(0)
+    P = rng.uniform([-D / 2, -D / 2, 0], [D / 2, D / 2, H], (40000, 3))
+    wall = np.minimum(np.minimum(P[:, 2], H - P[:, 2]), D / 2 - np.hypot(P[:, 0], P[:, 1]))
+    gap = (np.sqrt(((P[:, None] - res.centers[None]) ** 2).sum(-1)) - res.radii).min(1)
+    assert np.minimum(wall, gap).max() < rmin
+    assert res.stats["volume_fraction"] > 0.6
+
+
 @pytest.mark.parametrize("kw", [dict(radius=2.0), dict(radius=2.0, algorithm="V"), dict(radius=2.0, algorithm="VE")])
 def test_cylinder_valid(kw):
     res = packing.pack(packing.Cylinder(20, 14), **kw)

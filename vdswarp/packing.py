@@ -713,10 +713,20 @@ def _wall_candidates_linear(container, d, new_mask, rmin):
         if len(S) and len(planes) == 2:
             k = len(S)
             tri.append([_rows_ball(C[S], Rr[S])] + [_rows_plane(np.repeat(planes[p][None], k, 0)) for p in range(2)])
-        for p in range(len(planes)):
-            if len(S):
-                # ball + plane + cylinder: one more object needed; pair with the other balls' faces above
-                pass
+        if len(S):
+            # ball + plane + cylinder wall is a one-parameter family (three objects); the fourth
+            # constraint is a meridian half-plane through the axis, at the ball's own azimuth and
+            # n_az - 1 more. Without it a lone ball (the first, inscribed one) has no candidate at
+            # all: no Voronoi edge or face exists yet.
+            k = len(S)
+            n_az = 4
+            phi0 = np.arctan2(C[S, 1], C[S, 0])
+            for p in range(len(planes)):
+                for j in range(n_az):
+                    ph = phi0 + j * np.pi / n_az  # both half-planes: the root finder sees rho only
+                    Az = np.zeros((k, 5))
+                    Az[:, 0], Az[:, 1] = -np.sin(ph), np.cos(ph)
+                    tri.append([_rows_ball(C[S], Rr[S]), _rows_plane(np.repeat(planes[p][None], k, 0)), (Az, np.zeros(k))])
         for g in tri:
             A3, B3 = _stack_rows(g)
             cc, _ = _cylinder_variable_t(A3, B3, R, rmin * (1 - 1e-9), container.inradius)
