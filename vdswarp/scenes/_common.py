@@ -76,8 +76,8 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60
     g.add_argument(
         "--contacts",
         choices=("diagram", "grid"),
-        default="grid",
-        help="contact candidates: the Voronoi diagram, or a hash grid (default grid while voronoi.build can stall)",
+        default="diagram",
+        help="contact candidates: the Voronoi diagram's neighbour pairs (default), or a hash grid",
     )
     g.add_argument("--checkpoint-every", type=int, default=0, help="checkpoint every N frames (0: never)")
     g.add_argument("--resume", action="store_true", help="continue from OUT.ckpt.npz")
