@@ -46,12 +46,15 @@ def mesh_clearance(
     clearance: wp.array(dtype=wp.float64),
     away: wp.array(dtype=wp.vec3d),
 ):
-    """Signed distance to a closed, outward mesh (positive inside) and the unit direction away from
+    """Signed distance to a closed mesh (positive inside, sign by the generalised winding number;
+    the mesh needs ``support_winding_number=True``) and the unit direction away from
     the closest surface point (into the free side); points farther than ``max_dist`` get -max_dist."""
     i = wp.tid()
     p = points[i]
     pf = wp.vec3(float(p[0]), float(p[1]), float(p[2]))
-    q = wp.mesh_query_point_sign_normal(mesh, pf, max_dist)
+    # winding-number sign: the normal-based sign misclassifies points outside concave parts
+    # (two balls of r = 11.7 and 6.7 outside the bunny at diagonal 100)
+    q = wp.mesh_query_point_sign_winding_number(mesh, pf, max_dist, 2.0, 0.5)
     if q.result:
         cp = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
         delta = wp.vec3d(p[0] - wp.float64(cp[0]), p[1] - wp.float64(cp[1]), p[2] - wp.float64(cp[2]))
@@ -84,3 +87,32 @@ def inward_thickness(
         thickness[i] = q.t
     else:
         thickness[i] = max_dist
+
+
+@wp.kernel
+def nearest_ball_gap(
+    grid: wp.uint64,
+    points: wp.array(dtype=wp.vec3d),
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    search: wp.array(dtype=float),
+    cap: wp.array(dtype=wp.float64),
+    gap: wp.array(dtype=wp.float64),
+    nearest: wp.array(dtype=int),
+):
+    """As ``min_gap_to_balls`` (no point radii), plus the index of the nearest ball (-1: none
+    nearer than the cap)."""
+    i = wp.tid()
+    p = points[i]
+    pf = wp.vec3(float(p[0]), float(p[1]), float(p[2]))
+    best = cap[i]
+    bj = int(-1)
+    q = wp.hash_grid_query(grid, pf, search[i])
+    j = int(0)
+    while wp.hash_grid_query_next(q, j):
+        d = wp.length(p - centers[j]) - radii[j]
+        if d < best:
+            best = d
+            bj = j
+    gap[i] = best
+    nearest[i] = bj

@@ -177,7 +177,7 @@ class MeshContainer(_Container):
         self.volume = float(self.mesh.volume)
         self._points = wp.array(v.astype(np.float32), dtype=wp.vec3, device="cpu")
         self._faces = wp.array(np.asarray(self.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device="cpu")
-        self.wp_mesh = wp.Mesh(points=self._points, indices=self._faces)
+        self.wp_mesh = wp.Mesh(points=self._points, indices=self._faces, support_winding_number=True)
         self.margin = 4e-6 * self.size  # float32 mesh queries
         self.inradius = None
 
@@ -672,6 +672,31 @@ class _BallIndex:
         )
         return out.numpy()
 
+    def nearest(self, P, cap):
+        """(gap as ``gap``, index of the nearest ball or -1 where none is nearer than ``cap``)."""
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        cap = np.broadcast_to(np.asarray(cap, dtype=np.float64), (len(P),)).copy()
+        if self.n == 0 or len(P) == 0:
+            return cap, np.full(len(P), -1, dtype=np.int64)
+        out = wp.zeros(len(P), dtype=wp.float64, device="cpu")
+        idx = wp.zeros(len(P), dtype=int, device="cpu")
+        search = (cap + self.rmax) * 1.0001 + 1e-6
+        wp.launch(
+            KP.nearest_ball_gap,
+            len(P),
+            inputs=[
+                self.grid.id,
+                wp.array(P, dtype=wp.vec3d, device="cpu"),
+                self.c,
+                self.r,
+                wp.array(search.astype(np.float32), dtype=float, device="cpu"),
+                wp.array(cap, dtype=wp.float64, device="cpu"),
+            ],
+            outputs=[out, idx],
+            device="cpu",
+        )
+        return out.numpy(), idx.numpy().astype(np.int64)
+
 
 def _wall_candidates_linear(container, d, new_mask, rmin):
     """Exact spheres tangent to planes and balls of the diagram's edges/faces/balls that involve a
@@ -810,7 +835,7 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
         gap = index.gap(P, rcap)
         rho = np.minimum(np.minimum(gap, clr), rcap) - tol
         if is_mesh and algorithm == "dense" and len(P):
-            P, rho = _mesh_push(container, index, P, rho, gap, clr, away, rcap, tol)
+            P, rho = _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol)
         keep = rho >= rmin * (1 - 1e-12) - tol
         if equal:
             keep = rho >= rmin - tol
@@ -847,22 +872,38 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
     return balls_c, balls_r, scaffold, rows, diag_mode
 
 
-def _mesh_push(container, index, P, rho, gap, clr, away, rcap, tol, steps=6):
-    """Move candidates that are limited by the mesh wall away from it, keeping the better fit."""
+def _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol, steps=12, alpha=0.5, decay=0.75):
+    """Local search for the largest ball around each candidate (ProtoSphere-like): move the centre
+    away from its nearest obstacle -- the mesh wall (closest point by ``wp.Mesh``) or the nearest
+    packed ball -- by ``alpha * fit`` with ``alpha`` shrinking by ``decay`` per step; keep the best
+    fit seen. Voronoi vertices of surface points and balls underestimate the wall between surface
+    samples; this recovers the ball that actually touches the wall.
+
+    Returns (centres, fits) with fits = min(gap, clearance, rcap) - tol at the returned centres
+    (never smaller than the input ``rho``)."""
     best_p, best_r = P.copy(), rho.copy()
     cur = P.copy()
+    gap, near = index.nearest(cur, rcap)
+    a = alpha
     for _ in range(steps):
-        wall_limited = clr < gap
-        if not wall_limited.any():
+        fit = np.minimum(np.minimum(gap, clr), rcap)
+        to_ball = (gap < clr) & (near >= 0)
+        u = away.copy()
+        if to_ball.any():
+            dv = cur[to_ball] - balls_c[near[to_ball]]
+            nv = np.linalg.norm(dv, axis=1, keepdims=True)
+            u[to_ball] = np.where(nv > 0, dv / np.maximum(nv, 1e-300), 0.0)
+        move = (gap < rcap) | (clr < rcap)  # capped ones are done
+        if not move.any():
             break
-        step = np.where(wall_limited, 0.5 * (np.minimum(gap, rcap) - clr), 0.0)
-        cur = cur + away * step[:, None]
+        cur = cur + (a * np.maximum(fit, 0.0) * move)[:, None] * u
         clr, away = container.query(cur)
-        gap = index.gap(cur, rcap)
+        gap, near = index.nearest(cur, rcap)
         r2 = np.minimum(np.minimum(gap, clr), rcap) - tol
         better = r2 > best_r
         best_p[better] = cur[better]
         best_r[better] = r2[better]
+        a *= decay
     return best_p, best_r
 
 
