@@ -179,6 +179,60 @@ def test_mesh_bunny_valid_by_brute_force():
     assert 0.2 < res.stats["volume_fraction"] < 0.75
 
 
+def test_mesh_different_radii_dense_valid_by_brute_force():
+    """The default (dense, largest first) with different radii in the bunny: every ball inside by
+    the winding number and at least its radius from every triangle, no overlaps."""
+    cont = packing.MeshContainer(MESHES / "bunny.obj", scale=40.0)
+    res = packing.pack(cont, rmin=1.5, scaffold_points=1000, seed=2)
+    assert res.stats["count"] > 10
+    tri = np.asarray(cont.mesh.vertices)[np.asarray(cont.mesh.faces)]
+    assert _winding_inside(res.centers, tri).all()
+    d = _point_triangle_distance(res.centers, tri)
+    assert (d >= res.radii * (1 - REL)).all()
+    assert _no_overlap(res.centers, res.radii)
+    assert res.radii.min() >= 1.5 * (1 - REL)
+
+
+def _icosphere(tmp_path, R):
+    import trimesh
+
+    f = tmp_path / "sphere.obj"
+    trimesh.creation.icosphere(subdivisions=4, radius=R).export(f)
+    return packing.MeshContainer(f)
+
+
+def test_mesh_push_finds_the_largest_ball(tmp_path):
+    """The wall push (local search away from the nearest obstacle) on analytic cases in a sphere
+    mesh of radius 10: alone, a candidate at x = 4 grows towards the inscribed ball (r -> 10); next
+    to a ball of radius 5 at the centre, a candidate at x = 6 (fit 1) grows towards the ball in the
+    gap, centred at x = 7.5 with r = 2.5. The results stay inside (brute force) and clear the ball."""
+    R = 10.0
+    cont = _icosphere(tmp_path, R)
+    tri = np.asarray(cont.mesh.vertices)[np.asarray(cont.mesh.faces)]
+    facet = R - np.abs(packing.MeshContainer.clearance(cont, np.zeros((1, 3))))[0]  # faceting error
+    tol = 1e-11 * cont.size
+    # alone
+    index = packing._BallIndex(np.zeros((0, 3)), np.zeros(0))
+    P = np.array([[4.0, 0.0, 0.0], [0.0, -3.0, 2.0]])
+    clr, away = cont.query(P)
+    rho = np.minimum(clr, R) - tol
+    Q, r = packing._mesh_push(cont, index, np.zeros((0, 3)), P, rho, clr, away, R, tol)
+    assert (r > rho + 2).all() and (r >= R - facet - 1.0).all()
+    assert (_point_triangle_distance(Q, tri) >= r * (1 - REL)).all() and _winding_inside(Q, tri).all()
+    # beside a ball
+    bc, br = np.zeros((1, 3)), np.array([5.0])
+    index = packing._BallIndex(bc, br)
+    P = np.array([[6.0, 0.0, 0.0]])
+    clr, away = cont.query(P)
+    gap = index.gap(P, R)
+    rho = np.minimum(np.minimum(gap, clr), R) - tol
+    Q, r = packing._mesh_push(cont, index, bc, P, rho, clr, away, R, tol)
+    assert rho[0] == pytest.approx(1.0, abs=0.05)
+    assert 2.5 - facet - 0.15 <= r[0] <= 2.5 + 1e-9
+    assert np.linalg.norm(Q[0]) - 5.0 >= r[0] * (1 - REL)
+    assert (_point_triangle_distance(Q, tri) >= r * (1 - REL)).all()
+
+
 # -- analytic cases ---------------------------------------------------------------------------
 
 
