@@ -51,9 +51,16 @@ def tangent_spheres(c, r, q):
     lin = np.abs(a2) <= 1e-14 * (np.abs(a1) + np.abs(a0) + 1e-300)
     disc = a1 * a1 - 4.0 * a2 * a0
     rmin = r[q[idx]].min(axis=1)
+    # numerically stable roots: q = -(a1 + sign(a1) sqrt(disc)) / 2, roots q / a2 and a0 / q
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    qq = -0.5 * (a1 + np.where(a1 >= 0, 1.0, -1.0) * sq)
     for sign in (-1.0, 1.0):
         with np.errstate(all="ignore"):
-            t = np.where(lin, -a0 / a1, (-a1 + sign * np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a2))
+            t = np.where(lin, -a0 / a1, qq / a2 if sign < 0 else a0 / qq)
+            # one Newton step on the quadratic polishes the root
+            f = (a2 * t + a1) * t + a0
+            df = 2.0 * a2 * t + a1
+            t = np.where(np.abs(df) > 0, t - f / df, t)
         ok_t = np.isfinite(t) & (lin | (disc >= -1e-12 * a1 * a1)) & (t + rmin >= -1e-9)
         if sign > 0:
             ok_t &= ~lin & (disc > 0)  # a double root is reported once
@@ -67,7 +74,7 @@ def tangent_spheres(c, r, q):
 FAR_FACTOR = 1.0e4
 
 
-def brute_vertices(c, r, tol=1e-9):
+def brute_vertices(c, r, tol=1e-9, _scaled=False):
     """(quads (V, 4) sorted rows, centres (V, 3), radii (V,)) sorted by quadruple then radius.
 
     Spheres larger than FAR_FACTOR x (diagonal of the centres' box + 2 max radius) are dropped,
@@ -75,6 +82,12 @@ def brute_vertices(c, r, tol=1e-9):
     """
     c = np.asarray(c, float)
     r = np.asarray(r, float)
+    if len(r) and not _scaled:
+        # work in units of the set's extent (the tolerances below are absolute)
+        origin = c.mean(axis=0)
+        L = max(float(np.ptp(c, axis=0).max()), float(r.max()), 1e-300)
+        q, p, t = brute_vertices((c - origin) / L, r / L, tol, _scaled=True)
+        return q, p * L + origin, t * L
     far = FAR_FACTOR * (np.linalg.norm(np.ptp(c, axis=0)) + 2.0 * r.max()) if len(r) else np.inf
     hid = hidden_mask(c, r)
     vis = np.nonzero(~hid)[0]
@@ -86,7 +99,7 @@ def brute_vertices(c, r, tol=1e-9):
     for s in range(0, len(T), 4096):
         sl = slice(s, s + 4096)
         f = np.linalg.norm(c[vis][None] - P[sl, None], axis=2) - r[vis][None] - T[sl, None]
-        empty = f.min(axis=1) >= -tol * (1.0 + np.abs(T[sl]))
+        empty = f.min(axis=1) >= -tol * (1.0 + 1e-2 * np.abs(T[sl]))
         g = np.abs(np.linalg.norm(c[q[rows[sl]]] - P[sl, None], axis=2) - r[q[rows[sl]]] - T[sl, None])
         keep[sl] = empty & (g.max(axis=1) < 1e-7 * (1 + np.abs(T[sl])))
     keep &= T <= far

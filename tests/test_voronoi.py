@@ -258,3 +258,30 @@ def test_edge_bezier_lies_on_trisector():
         X = num / ((1 - s) ** 2 + 2 * s * (1 - s) * w + s**2)[:, None]
         dist = np.linalg.norm(c[triples] - X[:, None], axis=2) - r[triples]
         assert np.abs(dist.max(1) - dist.min(1)).max() < 1e-6
+
+
+def test_balls_resting_on_a_plane():
+    # a settled layer: every ball touches z = 0; the spheres under the layer are huge (far rule)
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        n = 30
+        r = rng.uniform(0.002, 0.004, n)
+        c = np.column_stack([rng.uniform(0, 0.04, (n, 2)), r])
+        d = voronoi.build(c, r)
+        assert_same_vertices(d, c, r)
+
+
+def test_mixed_radii_one_to_fifteen():
+    # big and small balls, as a packing of different radii produces
+    rng = np.random.default_rng(13)
+    for _ in range(5):
+        c, r = [], []
+        while len(c) < 35:
+            p = rng.uniform(0, 60, 3)
+            s = rng.uniform(2, 30) if len(c) < 6 else rng.uniform(2, 6)
+            if all(np.linalg.norm(p - q) >= s + t for q, t in zip(c, r)):
+                c.append(p)
+                r.append(s)
+        c, r = np.array(c), np.array(r)
+        d = voronoi.build(c, r)
+        assert_same_vertices(d, c, r)
