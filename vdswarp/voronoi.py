@@ -591,7 +591,8 @@ def _triple_key(t3: np.ndarray, n: int) -> np.ndarray:
 
 
 def _trace_all(
-    b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None
+    b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None,
+    skip_hint=None,
 ) -> Diagram:
     """Seed vertices (from seed edge points and/or prior vertices), then trace all edges.
 
@@ -599,6 +600,9 @@ def _trace_all(
     with the half-edges that need no tracing marked queued. ``kept_edges`` = rows (triple, i, j,
     dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
     triple gains a vertex with a new ball is traced again and its old edges are dropped.
+    ``skip_hint`` = (rows, slots, from_rows, from_slots) in prior order: half-edges left untraced in
+    the first round because their arc is expected from the other end; each is traced after all
+    when that trace does not arrive at it.
     """
     n = b.n
     table = _VertexTable(n)
@@ -614,6 +618,8 @@ def _trace_all(
             raise RuntimeError("internal: a kept vertex is no longer a tangent sphere")
         prior_ids, _ = table.lookup_or_add(pq, proot, pp, pt, np.zeros(len(pq), bool))
         table.queued[prior_ids] = pqueued
+        if skip_hint is not None:
+            table.queued[prior_ids[skip_hint[0]], skip_hint[1]] = True
         if kept_edges is not None and len(kept_edges):
             ke = kept_edges.copy()
             ke[:, 3] = prior_ids[ke[:, 3]]
@@ -688,6 +694,15 @@ def _trace_all(
         w = np.full(len(vq), -1, dtype=np.int64)
         w[hit] = ids
         edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
+        if skip_hint is not None and rounds == 1:
+            # a skipped half-edge is traced after all unless the trace from its partner reached it
+            fkey = vq * 4 + slot
+            o = np.argsort(fkey)
+            hk = prior_ids[skip_hint[2]] * 4 + skip_hint[3]
+            pos = np.minimum(np.searchsorted(fkey[o], hk), len(o) - 1)
+            found = fkey[o][pos] == hk
+            reached = np.where(found, w[o][pos], -1) == prior_ids[skip_hint[0]]
+            table.queued[prior_ids[skip_hint[0][~reached]], skip_hint[1][~reached]] = False
     b.rounds = rounds
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
@@ -910,8 +925,9 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
 
 def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     """Diagram of moved balls: the old vertices, re-solved at the new positions and still empty,
-    seed the tracing (no seed search for balls that keep a vertex); every edge is re-traced from
-    them, so the result is exactly that of ``build``."""
+    seed the tracing (no seed search for balls that keep a vertex); every old edge is re-traced from
+    one of its ends (from the other one too when the arc no longer arrives there), so the result is
+    exactly that of ``build``."""
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
     if c.shape != d.centers.shape:
@@ -939,4 +955,22 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     has_v[pq[ok].ravel()] = True
     seed_pairs, st, sp, stt = b.seeds(np.nonzero(~has_v & ~hid)[0])
     prior = (pq[ok], pp[ok], pt[ok], np.zeros((int(ok.sum()), 4), dtype=bool))
-    return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start)
+    # trace each old edge from one end only; the other end is traced if the arc changed
+    rows_old = np.nonzero(~hid[d.vertex_balls].any(axis=1))[0][ok]
+    newpos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
+    newpos[rows_old] = np.arange(len(rows_old))
+    he = _half_edges(d)[rows_old]
+    v_old = np.repeat(rows_old, 4)
+    s_old = np.tile(np.arange(4), len(rows_old))
+    w_old = he.ravel()
+    m = (w_old >= 0) & (v_old > w_old)
+    m[m] &= newpos[w_old[m]] >= 0
+    v_old, s_old, w_old = v_old[m], s_old[m], w_old[m]
+    qv = d.vertex_balls[v_old]
+    left = qv[np.arange(len(qv)), s_old]
+    qw = d.vertex_balls[w_old]
+    # the partner leaves out the ball of w that is not in the shared triple
+    in_t = (qw[:, :, None] == qv[:, None, :]).any(axis=2) & (qw != left[:, None])
+    s_w = np.argmin(in_t, axis=1)
+    hint = (newpos[v_old], s_old, newpos[w_old], s_w)
+    return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start, skip_hint=hint)
