@@ -112,7 +112,7 @@ class GranularParams:
     diagram_update: bool = False  # Diagram.update is exact but not yet cheaper than build
     contacts: Literal["diagram", "grid"] = "diagram"
     gap: float = 1e-4
-    relaxation: float = 1.5
+    relaxation: float = 1.0
 
     def __post_init__(self):
         if self.contacts not in ("diagram", "grid"):
@@ -271,157 +271,211 @@ def kinetic_energy(v, m) -> float:
     return float(0.5 * np.sum(np.asarray(m, dtype=np.float64) * np.einsum("ij,ij->i", v, v)))
 
 
-def _per_ball_sum(n, idx, vals):
-    """Sum of rows ``vals`` (k, 3) into balls ``idx`` (k,): (n, 3)."""
-    out = np.empty((n, 3))
-    for c in range(3):
-        out[:, c] = np.bincount(idx, weights=vals[:, c], minlength=n)
-    return out
-
-
 # --------------------------------------------------------------------------------------------------
-# the resolution (vectorised)
+# the resolution (Warp kernels on the CPU device, kernels/granular.py)
 # --------------------------------------------------------------------------------------------------
-def _first_contact(p, x1, r, pairs, tol, gap):
-    """Step 4a: move each overlapping ball back to its first contact and slide the rest of its motion."""
-    n = len(r)
-    ov, _, _ = _overlaps(_round32(x1), r, pairs)
-    act = ov > tol
-    x = x1.copy()
-    if not act.any():
-        return x, act
-    a_pairs = pairs[act]
-    i, j = a_pairs[:, 0], a_pairs[:, 1]
-    dmot = x1 - p
-    q0 = p[i] - p[j]
-    w = dmot[i] - dmot[j]
-    S = r[i] + r[j] + gap
-    c = np.einsum("ij,ij->i", q0, q0) - S * S
-    b = np.einsum("ij,ij->i", q0, w)
-    a = np.einsum("ij,ij->i", w, w)
-    disc = np.maximum(b * b - a * c, 0.0)
-    den = -b + np.sqrt(disc)
-    tau = np.where((c > 0) & (den > 0), c / np.where(den > 0, den, 1.0), 0.0)
-    tau = np.clip(tau, 0.0, 1.0)
-    # each ball takes its earliest contact (and that contact's normal)
-    balls = np.concatenate([i, j])
-    taus = np.concatenate([tau, tau])
-    qc = q0 + tau[:, None] * w
-    qn = np.linalg.norm(qc, axis=1)
-    nrm = np.where(qn[:, None] > 0, qc / np.where(qn > 0, qn, 1.0)[:, None], np.array([0.0, 0.0, 1.0]))
-    nrms = np.concatenate([nrm, -nrm])
-    order = np.lexsort((taus, balls))
-    balls_o = balls[order]
-    first = np.ones(len(balls_o), dtype=bool)
-    first[1:] = balls_o[1:] != balls_o[:-1]
-    sel = order[first]
-    b_idx = balls[sel]
-    s = taus[sel]
-    nb = nrms[sel]
-    contact = p[b_idx] + s[:, None] * dmot[b_idx]
-    rem = (1.0 - s)[:, None] * dmot[b_idx]
-    rn = np.einsum("ij,ij->i", rem, nb)
-    rem = rem - np.minimum(rn, 0.0)[:, None] * nb  # drop the part into the neighbour; slide on
-    x[b_idx] = contact + rem
-    assert n == len(x)
-    return x, act
+_HOST = "cpu"
 
 
-def _separate(x, r, im, pairs, tol, gap, max_iter, pinned=None, omega=1.5, walls=None):
-    """Step 4b: Jacobi push-apart until no pair of ``pairs`` overlaps by more than ``tol``.
+def _wp_vec3d(a) -> wp.array:
+    return wp.array(np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=_HOST)
 
-    ``pinned`` balls (held by a wall in the last round) do not move unless both balls of a pair are
-    pinned; then the pair splits the correction equally. ``walls(x) -> x`` (optional) projects
-    positions back inside the walls after every pass (projected Jacobi).
 
-    Returns (x, touched mask over pairs, iterations, converged).
+def _wp_f64(a) -> wp.array:
+    return wp.array(np.ascontiguousarray(a, dtype=np.float64).ravel(), dtype=wp.float64, device=_HOST)
+
+
+def _wp_pairs(pairs) -> wp.array:
+    return wp.array(np.ascontiguousarray(pairs, dtype=np.int32).reshape(-1, 2), dtype=wp.vec2i, device=_HOST)
+
+
+class HostWalls:
+    """Walls for the resolve kernels: a CPU :class:`kernels.collide.Boundaries` plus the sweep start.
+
+    Args:
+        boundaries: a ``Boundaries`` struct usable on the CPU (:func:`host_boundaries`), or None
+            for no walls.
+        x_prev: the step's start positions [m] (n, 3) (the walls sweep from them).
+        radii: [m] (n,).
     """
-    n = len(r)
-    touched = np.zeros(len(pairs), dtype=bool)
-    if len(pairs) == 0:
-        return x, touched, 0, True
-    x = x.copy()
-    i_all, j_all = pairs[:, 0], pairs[:, 1]
-    if pinned is not None:
-        im = np.where(pinned, 0.0, im)
-    rs = r[i_all] + r[j_all]
-    # pairs that can matter: within a margin of contact (re-selected when balls have moved that far)
-    margin = 4.0 * gap + 0.05 * float(r.min())
-    near = None
-    last_walls = -1
-    moved = np.inf
-    x_ref = x
-    for it in range(max_iter):
-        if near is None or moved > 0.5 * margin:
-            qd = x[i_all] - x[j_all]
-            near = np.nonzero(np.sqrt(np.einsum("ij,ij->i", qd, qd)) < rs + margin)[0]
-            x_ref = x.copy()
-            moved = 0.0
-        pn = pairs[near]
-        ov, d, nrm = _overlaps(_round32(x), r, pn)
-        act = ov > tol
-        if not act.any():
-            if walls is None or it == 0 or last_walls == it:
-                return x, touched, it, True
-            xw = walls(x)
-            last_walls = it
-            if np.array_equal(xw, x):
-                return x, touched, it, True
-            x = xw
-            continue
-        k = near[act]
-        touched[k] = True
-        ia, ja = pn[act, 0], pn[act, 1]
-        depth = (ov[act] + gap)[:, None] * nrm[act]
-        wi, wj = im[ia], im[ja]
-        both = (wi + wj) <= 0.0
-        wi = np.where(both, 1.0, wi)
-        wj = np.where(both, 1.0, wj)
-        wsum = wi + wj
-        cnt = np.bincount(np.concatenate([ia, ja]), minlength=n).astype(np.float64)
-        dx = _per_ball_sum(n, ia, depth * (wi / wsum)[:, None]) - _per_ball_sum(
-            n, ja, depth * (wj / wsum)[:, None]
+
+    def __init__(self, boundaries, x_prev, radii):
+        self.enabled = boundaries is not None
+        self.b = boundaries if boundaries is not None else _no_walls()
+        self.x_prev = wp.array(np.asarray(x_prev, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=_HOST)
+        self.r32 = wp.array(np.asarray(radii, dtype=np.float32).ravel(), dtype=float, device=_HOST)
+
+
+_NO_WALLS = []
+
+
+def _no_walls():
+    from .kernels.collide import Boundaries
+
+    if not _NO_WALLS:
+        b = Boundaries()
+        b.planes = wp.zeros(1, dtype=wp.vec4, device=_HOST)
+        b.num_planes = 0
+        b.box_enabled = 0
+        b.cyl_enabled = 0
+        b.mesh = wp.uint64(0)
+        b.mesh_mode = 0
+        _NO_WALLS.append(b)
+    return _NO_WALLS[0]
+
+
+def host_boundaries(model: SPHModel):
+    """(``model.boundaries`` usable on the CPU, objects to keep alive with it).
+
+    The model's own struct when it lives on the CPU; else a copy with the planes on the CPU and a
+    CPU ``wp.Mesh`` of the model's mesh.
+    """
+    from .kernels.collide import Boundaries
+
+    if wp.get_device(model.device).is_cpu:
+        return model.boundaries, None
+    src = model.boundaries
+    b = Boundaries()
+    for name in (
+        "num_planes", "box_enabled", "box_lo", "box_hi", "cyl_enabled", "cyl_center", "cyl_radius",
+        "cyl_z0", "cyl_z1", "cyl_closed_top", "mesh_mode", "restitution", "friction",
+    ):  # fmt: skip
+        setattr(b, name, getattr(src, name))
+    b.planes = src.planes.to(_HOST)
+    b.mesh = wp.uint64(0)
+    keep = None
+    if model.wp_mesh is not None:
+        keep = wp.Mesh(
+            points=wp.array(np.asarray(model.mesh.vertices, dtype=np.float32), dtype=wp.vec3, device=_HOST),
+            indices=wp.array(np.asarray(model.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device=_HOST),
         )
-        moving = cnt > 0
-        dx[moving] /= cnt[moving, None]
-        # over-relaxed: Jacobi averaging under-corrects chains of contacts
-        x = x + omega * dx
-        if walls is not None:
-            x = walls(x)
-            last_walls = it + 1
-        moved = float(np.max(np.linalg.norm(x - x_ref, axis=1)))
-    ov, _, _ = _overlaps(_round32(x), r, pairs[near])
-    return x, touched, max_iter, not (ov > tol).any()
+        b.mesh = keep.id
+    return b, keep
+
+
+def _first_contact(p, x1, r, pairs, tol, gap):
+    """Step 4a: move each overlapping ball back to its first contact and slide the rest of its motion.
+
+    Returns (x (n, 3), active mask over ``pairs``).
+    """
+    n, f = len(r), len(pairs)
+    if f == 0:
+        return x1.copy(), np.zeros(0, dtype=bool)
+    wpairs = _wp_pairs(pairs)
+    wp_p, wp_x1, wr = _wp_vec3d(p), _wp_vec3d(x1), _wp_f64(r)
+    active = wp.zeros(f, dtype=int, device=_HOST)
+    tau = wp.zeros(f, dtype=wp.float64, device=_HOST)
+    tau_ball = wp.full(n, 2.0, dtype=wp.float64, device=_HOST)
+    owner = wp.full(n, f, dtype=int, device=_HOST)
+    x = wp.empty(n, dtype=wp.vec3d, device=_HOST)
+    wp.launch(
+        _kg.first_contact_toi,
+        dim=f,
+        inputs=[wpairs, wp_p, wp_x1, wr, float(tol), float(gap)],
+        outputs=[active, tau, tau_ball],
+        device=_HOST,
+    )
+    wp.launch(_kg.first_contact_owner, dim=f, inputs=[wpairs, active, tau, tau_ball], outputs=[owner], device=_HOST)
+    wp.launch(
+        _kg.first_contact_move,
+        dim=n,
+        inputs=[wpairs, wp_p, wp_x1, owner, tau_ball, f],
+        outputs=[x],
+        device=_HOST,
+    )
+    return x.numpy(), active.numpy().astype(bool)
+
+
+def _separate(
+    x,
+    r,
+    im,
+    pairs,
+    tol,
+    gap,
+    max_iter,
+    pinned=None,
+    omega=1.0,
+    walls: HostWalls | None = None,
+    up=(0.0, 0.0, 1.0),
+    shock_sweeps=None,
+):
+    """Step 4b: projected Gauss-Seidel push-apart until no pair of ``pairs`` overlaps by more than ``tol``.
+
+    ``pinned`` balls (held by a wall) do not move unless both balls of a pair are pinned; then the
+    pair splits the correction equally. With ``walls`` (:class:`HostWalls`) every ball moved is
+    projected back inside the walls at once and is pinned from then on (one kernel,
+    :func:`kernels.granular.separate_gauss_seidel`). Pairs are visited in the given order.
+
+    Returns (x, touched mask over pairs, sweeps, converged, pinned mask).
+    """
+    n, f = len(r), len(pairs)
+    pin = np.zeros(n, dtype=np.int32) if pinned is None else np.asarray(pinned, dtype=np.int32).copy()
+    if f == 0:
+        return np.array(x, dtype=np.float64), np.zeros(0, dtype=bool), 0, True
+    wx = _wp_vec3d(x)
+    wpin = wp.array(pin, dtype=int, device=_HOST)
+    touched = wp.zeros(f, dtype=int, device=_HOST)
+    res = wp.zeros(4, dtype=int, device=_HOST)
+    if shock_sweeps is None:
+        shock_sweeps = max_iter // 2
+    if walls is None:
+        walls = HostWalls(None, np.zeros((n, 3)), r)
+    wp.launch(
+        _kg.separate_gauss_seidel,
+        dim=1,
+        inputs=[
+            _wp_pairs(pairs),
+            _wp_f64(r),
+            walls.r32,
+            _wp_f64(im),
+            walls.x_prev,
+            walls.b,
+            int(walls.enabled),
+            float(0.5 * tol),  # a margin below the certificate's tolerance
+            float(gap),
+            float(omega),
+            int(max_iter),
+            int(shock_sweeps),
+            wp.vec3d(*np.asarray(up, dtype=np.float64)),
+            float(4.0 * r.max()),
+        ],
+        outputs=[
+            wx,
+            wpin,
+            touched,
+            wp.empty(n, dtype=wp.vec3d, device=_HOST),
+            wp.empty(n, dtype=wp.float64, device=_HOST),
+            res,
+        ],
+        device=_HOST,
+    )
+    _n_walls, _n_push, it, conv = (int(v) for v in res.numpy())
+    return wx.numpy(), touched.numpy().astype(bool), it, bool(conv)
 
 
 def _contact_impulses(x, v, r, im, pairs, e, mu, passes):
-    """Step 4c: reflect approaching relative velocities about the contact normals (Jacobi)."""
-    n = len(r)
+    """Step 4c: sequential impulses reflecting approaching relative velocities about the contact normals."""
+    v = np.array(v, dtype=np.float64)
     if len(pairs) == 0:
         return v
-    v = v.copy()
-    i, j = pairs[:, 0], pairs[:, 1]
-    _, _, nrm = _overlaps(x, r, pairs)
-    wsum = im[i] + im[j]
-    for _ in range(passes):
-        vr = v[i] - v[j]
-        vn = np.einsum("ij,ij->i", vr, nrm)
-        app = vn < 0.0
-        if not app.any():
-            break
-        ia, ja, na, vna, vra, ws = i[app], j[app], nrm[app], vn[app], vr[app], wsum[app]
-        jn = -(1.0 + e) * vna / ws  # normal impulse (per unit ... mass-weighted)
-        vt = vra - vna[:, None] * na
-        vtl = np.linalg.norm(vt, axis=1)
-        jt = np.minimum(mu * jn, vtl / ws)  # Coulomb: never reverses the sliding
-        tdir = np.where(vtl[:, None] > 0, vt / np.where(vtl > 0, vtl, 1.0)[:, None], 0.0)
-        imp = jn[:, None] * na - jt[:, None] * tdir
-        cnt = np.bincount(np.concatenate([ia, ja]), minlength=n).astype(np.float64)
-        k = np.maximum(cnt[ia], cnt[ja])[:, None]
-        imp = imp / k
-        dv = _per_ball_sum(n, ia, imp * im[ia, None]) - _per_ball_sum(n, ja, imp * im[ja, None])
-        v = v + dv
-    return v
+    wv = _wp_vec3d(v)
+    wp.launch(
+        _kg.contact_impulses_gauss_seidel,
+        dim=1,
+        inputs=[_wp_pairs(pairs), _wp_vec3d(x), _wp_f64(im), float(e), float(mu), int(passes)],
+        outputs=[wv],
+        device=_HOST,
+    )
+    return wv.numpy()
+
+
+def _sweep_order(x, pairs, up):
+    """Pairs sorted by the height (along ``up``) of their lower ball: Gauss-Seidel then pushes bottom-up."""
+    if len(pairs) == 0:
+        return np.zeros(0, dtype=np.int64)
+    h = np.asarray(x, dtype=np.float64) @ np.asarray(up, dtype=np.float64)
+    return np.argsort(np.minimum(h[pairs[:, 0]], h[pairs[:, 1]]), kind="stable")
 
 
 def resolve_overlaps(
@@ -434,9 +488,10 @@ def resolve_overlaps(
     *,
     params: GranularParams = GranularParams(),
     gap: float | None = None,
-    walls=None,
+    walls: HostWalls | None = None,
+    up=(0.0, 0.0, 1.0),
 ):
-    """Steps 4a-4c for one step on the CPU (float64 numpy, vectorised over pairs).
+    """Steps 4a-4c for one step on the CPU (Warp kernels, float64 positions).
 
     Args:
         p: start positions [m] (n, 3), overlap-free.
@@ -447,7 +502,8 @@ def resolve_overlaps(
         params: :class:`GranularParams`.
         gap: separation [m] aimed at when separating (default: ``params.gap * r_min``, at least
             8 float32 ulps of the coordinates, so float32 positions keep the overlap below tolerance).
-        walls: optional ``walls(x) -> x`` projecting positions (n, 3) inside the container.
+        walls: optional :class:`HostWalls`: positions are kept inside the container while separating.
+        up: the direction the pile grows in (against gravity); the separation sweeps bottom-up.
 
     Returns:
         (x (n, 3), v (n, 3), info dict with ``contacts``, ``iterations``, ``converged``,
@@ -465,21 +521,30 @@ def resolve_overlaps(
     if gap is None:
         gap = _default_gap(x1, r, params.gap)
     x, act_a = _first_contact(p, x1, r, pairs, tol, gap)
-    x, touched, iters, ok = _separate(
-        x, r, im, pairs, tol, gap, params.max_iterations, omega=params.relaxation, walls=walls
+    order = _sweep_order(x, pairs, up)
+    x, touched_o, iters, ok = _separate(
+        x, r, im, pairs[order], tol, gap, params.max_iterations, omega=params.relaxation, walls=walls, up=up
     )
+    touched = np.zeros(len(pairs), dtype=bool)
+    touched[order] = touched_o
     touched |= act_a
     v = _contact_impulses(
         x,
         np.asarray(v1, dtype=np.float64),
         r,
         im,
-        pairs[touched],
+        pairs[order][touched_o | act_a[order]],
         params.restitution,
         params.friction,
         params.velocity_passes,
     )
-    return x, v, {"contacts": int(touched.sum()), "iterations": iters, "converged": ok, "touched": touched}
+    return x, v, {
+        "contacts": int(touched.sum()),
+        "iterations": iters,
+        "converged": ok,
+        "touched": touched,
+    }
+
 
 
 def _default_gap(x, r, rel: float = 1e-4) -> float:
@@ -519,6 +584,7 @@ class GranularSolver:
         self._cert_pairs = None
         self._cert_count = None
         self._host_cache = None
+        self._host_b = None
 
     # -- helpers ---------------------------------------------------------------------------------
     def _host_radii_masses(self, state: SPHState):
@@ -561,29 +627,11 @@ class GranularSolver:
                 return self._cert_pairs.numpy()[:k].astype(np.int64).reshape(-1, 2)
             self._cert_cap = 2 * k
 
-    def _walls_fn(self, state: SPHState, p_dev: wp.array):
-        """``walls(x) -> x``: positions (n, 3) [m] projected inside the model's walls on the device."""
-        model = self.model
-        dev = model.device
-        n = state.count
-        buf = wp.empty(n, dtype=wp.vec3, device=dev)
-
-        def walls(x: np.ndarray) -> np.ndarray:
-            buf.assign(x.astype(np.float32))
-            wp.launch(
-                _kg.project_walls,
-                dim=n,
-                inputs=[model.boundaries, p_dev, state.radii],
-                outputs=[buf],
-                device=dev,
-            )
-            xw = buf.numpy().astype(np.float64)
-            # keep float64 digits where the walls did not move a ball
-            same = (xw == x.astype(np.float32).astype(np.float64)).all(axis=1)
-            xw[same] = x[same]
-            return xw
-
-        return walls
+    def _walls(self, p: np.ndarray, r: np.ndarray) -> HostWalls:
+        """The model's walls for the resolve kernels, sweeping from the step's start positions ``p``."""
+        if self._host_b is None:
+            self._host_b = host_boundaries(self.model)
+        return HostWalls(self._host_b[0], p, r)
 
     # -- the step --------------------------------------------------------------------------------
     def step(self, state: SPHState, dt: float) -> dict:
@@ -627,14 +675,15 @@ class GranularSolver:
         tol = gp.tolerance * float(r.min())
         gap = _default_gap(x1, r, gp.gap)
         im = 1.0 / m
+        g = np.asarray(self.model.params.gravity, dtype=np.float64)
+        up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, 1.0])
         with T("resolve"):
-            walls = self._walls_fn(state, p_dev)
-            x, v, info = resolve_overlaps(p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls)
+            walls = self._walls(p, r)
+            x, v, info = resolve_overlaps(p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls, up=up)
         missed = 0
         reverted = 0
         iters = info["iterations"]
         contacts = info["contacts"]
-        pinned = np.zeros(n, dtype=bool)
         for outer in range(gp.max_outer + 2):
             with T("to_device"):
                 x32 = x.astype(np.float32)
@@ -644,9 +693,7 @@ class GranularSolver:
                 self.sph.apply_boundaries(state, prev_positions=p_dev)
                 cert = self.certify(state, tol)
             with T("to_host"):
-                xw = state.positions.numpy()
-                pinned |= (xw != x32).any(axis=1)
-                x = xw.astype(np.float64)
+                x = state.positions.numpy().astype(np.float64)
                 v = state.velocities.numpy().astype(np.float64)
             if len(cert) == 0:
                 break
@@ -657,22 +704,23 @@ class GranularSolver:
                     missed += len(new)
                     pairs = np.concatenate([pairs, new])
                 if outer < gp.max_outer:
+                    order = _sweep_order(x, pairs, up)
                     x, touched, it, ok = _separate(
                         x,
                         r,
                         im,
-                        pairs,
+                        pairs[order],
                         tol,
                         gap,
                         gp.max_iterations,
-                        pinned=pinned,
                         omega=gp.relaxation,
                         walls=walls,
+                        up=up,
                     )
                     iters += it
                     contacts += int(touched.sum())
                     v = _contact_impulses(
-                        x, v, r, im, pairs[touched], gp.restitution, gp.friction, gp.velocity_passes
+                        x, v, r, im, pairs[order][touched], gp.restitution, gp.friction, gp.velocity_passes
                     )
                 else:
                     x, k = _revert(x, p, r, cert, pairs, tol)
