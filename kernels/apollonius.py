@@ -1130,6 +1130,7 @@ def canonicalize_vertices(
     root_out[i] = -1
     p_out[i] = p
     t_out[i] = t
+    best_res = F64_INF
     for perm in range(4):
         # the triple leaves out q[3 - perm]
         ia = q[0]
@@ -1181,16 +1182,23 @@ def canonicalize_vertices(
         # the root must be admissible and tangent to all four balls
         rmin4 = wp.min(wp.min(radii[q[0]], radii[q[1]]), wp.min(radii[q[2]], radii[q[3]]))
         if not root_admissible(tri, tt, rmin4):
-            return
+            continue
         res = wp.float64(0.0)
         for k in range(4):
             res = wp.max(res, wp.abs(wp.length(pq - centers[q[k]]) - radii[q[k]] - tt))
         if res > wp.float64(1.0e-7) * (tri.scale + wp.abs(tt)):
-            return
-        p_out[i] = pq
-        t_out[i] = tt
-        root_out[i] = rt
-        return
+            continue
+        # keep the best-conditioned of the four systems (smallest tangency residual);
+        # the choice depends only on the sorted quadruple, so it is canonical
+        # a polish, never a jump: in degenerate (cospherical) input a singular system's "root" can
+        # be another sphere of a one-parameter family
+        if wp.length(pq - p) + wp.abs(tt - t) > wp.float64(1.0e-6) * (tri.scale + wp.abs(t)):
+            continue
+        if res < best_res:
+            best_res = res
+            p_out[i] = pq
+            t_out[i] = tt
+            root_out[i] = rt
 
 
 # ----------------------------------------------------------------------------------------------

@@ -104,7 +104,7 @@ def test_cubic_lattice_degenerate_vertices():
     # one vertex per cube centre, reported once with its 8 generators
     expect = np.stack(np.meshgrid(*[np.arange(k - 1) + 0.5] * 3, indexing="ij"), -1).reshape(-1, 3)
     assert len(d.vertex_radii) == len(expect)
-    got = d.vertex_centers[np.lexsort(d.vertex_centers.T[::-1])]
+    got = d.vertex_centers[np.lexsort(np.round(d.vertex_centers, 6).T[::-1])]
     np.testing.assert_allclose(got, expect[np.lexsort(expect.T[::-1])], atol=1e-9)
     assert (d.vertex_degree == 8).all()
     np.testing.assert_allclose(d.vertex_radii, np.sqrt(3) / 2 - 0.3, atol=1e-9)
