@@ -94,12 +94,11 @@ def _energy(state, g=9.81):
 
 @pytest.mark.parametrize("contacts", ["diagram", "grid"])
 def test_steps_keep_invariants_and_lose_energy(contacts):
-    model, state, solver = _box_solver(contacts, n=150 if contacts == "grid" else 60)
+    model, state, solver = _box_solver(contacts, n=150)
     r = state.radii.numpy().astype(np.float64)
     e0 = _energy(state)
     scale = float(state.masses.numpy().sum()) * 9.81 * float(r.max())
-    # the diagram variant runs fewer steps: voronoi.build currently stalls on some settled heaps
-    for _ in range(24 if contacts == "grid" else 8):
+    for _ in range(24):
         st = solver.step(state, 1.0 / 120.0)
         x = state.positions.numpy().astype(np.float64)
         assert np.isfinite(x).all()

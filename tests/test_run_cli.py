@@ -31,8 +31,6 @@ def test_default_is_cup_with_preview_and_timings(tmp_path):
                 "--output",
                 str(out),
                 "--quiet",
-                "--contacts",
-                "grid",
             ]
         )
         == 0
@@ -80,8 +78,6 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
         "4",
         "--quiet",
         "--no-preview",
-        "--contacts",
-        "grid",
         "--checkpoint-every",
         "2",
     ]

@@ -40,7 +40,7 @@ def _args(mod, tmp_path, name, frames=3, contacts="diagram", extra=()):
     return p.parse_args(argv)
 
 
-CASES = [(name, "grid") for name in SCENES] + [("cup", "diagram")]
+CASES = [(name, "diagram") for name in SCENES] + [("cup", "grid")]
 
 
 @pytest.mark.parametrize(("name", "contacts"), CASES)

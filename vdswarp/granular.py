@@ -681,6 +681,7 @@ class GranularSolver:
             walls = self._walls(p, r)
             x, v, info = resolve_overlaps(p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls, up=up)
         missed = 0
+        created = 0
         reverted = 0
         iters = info["iterations"]
         contacts = info["contacts"]
@@ -701,7 +702,11 @@ class GranularSolver:
                 known = _pair_keys(pairs, n)
                 new = cert[~np.isin(_pair_keys(cert, n), known)]
                 if len(new):
-                    missed += len(new)
+                    # a diagram failure only if the pair overlapped at the positions it was built on;
+                    # else the resolution's own moves made the contact (any candidate source can)
+                    k = int((_overlaps(_round32(x1), r, new)[0] > tol).sum())
+                    missed += k
+                    created += len(new) - k
                     pairs = np.concatenate([pairs, new])
                 if outer < gp.max_outer:
                     order = _sweep_order(x, pairs, up)
@@ -734,6 +739,7 @@ class GranularSolver:
             "iterations": iters,
             "max_overlap": max_overlap(x, r, pairs),
             "missed_pairs": missed,
+            "new_pairs": created,
             "reverted": reverted,
             "diagram": mode,
             "pairs": int(len(pairs)),
