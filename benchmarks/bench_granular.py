@@ -20,7 +20,7 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+", default=[156, 2000, 10000])
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--warmup", type=int, default=8)
-    p.add_argument("--contacts", choices=("diagram", "grid"), default="grid")
+    p.add_argument("--contacts", choices=("diagram", "grid"), default="diagram")
     a = p.parse_args(argv)
     phases = ("sph", "to_host", "diagram", "resolve", "walls", "to_device")
     print("| balls | contacts | s/step | " + " | ".join(phases) + " | contacts/step |")

@@ -1,11 +1,16 @@
-"""Ball-ball contact kernels of the granular step: a hash-grid certificate of overlaps.
+"""Ball-ball contact kernels of the granular step: overlap resolution and a hash-grid certificate.
 
 The granular step (``vdswarp/granular.py``) takes its contact candidates from the Voronoi diagram of
-the balls and resolves overlaps in vectorised numpy. ``find_overlaps`` is the independent
-certificate run at the end of every step: every pair ``i < j`` with ``r_i + r_j - |x_i - x_j| > tol``
-found on a ``wp.HashGrid`` (query radius ``r_i + r_max + max(0, -tol)``; a negative ``tol`` lists pairs within reach) is written out, so a pair the diagram
-did not list cannot survive unnoticed. ``project_walls`` applies the walls of ``kernels/collide.py``
-to positions alone, between the separation passes.
+the balls (pairs ``i < j`` as ``vec2i``) and resolves overlaps here, on the CPU device in float64:
+``first_contact_toi`` / ``first_contact_owner`` / ``first_contact_move`` (one thread per pair, atomic
+minimum per ball, then one per ball) move each overlapping ball back to its first contact and slide
+it on; ``separate_gauss_seidel`` (``dim=1``) pushes the remaining overlaps apart with the walls in
+the loop; ``contact_impulses_gauss_seidel`` (``dim=1``) reflects the approaching contact velocities.
+``find_overlaps`` is the independent certificate run at the end of every step: every pair ``i < j``
+with ``r_i + r_j - |x_i - x_j| > tol`` (evaluated in float64) found on a ``wp.HashGrid`` (query
+radius ``r_i + r_max + max(0, -tol)``; a negative ``tol`` lists pairs within reach) is written out,
+so a pair the diagram did not list cannot survive unnoticed. ``project_walls`` applies the walls of
+``kernels/collide.py`` to positions alone.
 """
 
 from __future__ import annotations
@@ -263,12 +268,17 @@ def separate_gauss_seidel(
 
     A sweep visits the pairs in order; a pair overlapping by more than ``tol`` at float32 positions
     is pushed to ``gap`` apart along its normal (times ``omega``), inverse-mass weighted; ``pinned``
-    balls (held by a wall) do not move unless both are pinned (then they split it). With
-    ``use_walls`` every ball that moves is projected back inside the walls (sweeping from
-    ``x_prev``) and becomes pinned if the walls moved it. Sweeps repeat until one changes nothing
-    (then every pair is certified at the final positions) or ``max_iter`` sweeps ran.
+    balls do not move unless both are pinned (then they split it). During the first
+    ``shock_sweeps`` sweeps the lower ball of a pair (along ``up``) holds still and the upper one
+    takes the whole push (shock propagation: a resting heap is lifted bottom-up in one sweep). With
+    ``use_walls`` every ball is first put inside the walls, then every ball a push moves is put back
+    inside them at once (:func:`collide_particle` sweeping from ``x_prev``, skipped while the ball is
+    within the clearance ``wall_clearance`` measured at the sweep start); when the walls move one
+    ball of the pair the other takes the rest of the push (up to 4 times). Sweeps repeat until one
+    changes nothing (then every pair is certified at the final positions) or ``max_iter`` ran.
+    ``x_ref`` and ``clear`` (n) are scratch.
 
-    ``result[0]`` = sweeps that moved a ball, ``result[1]`` = 1 if converged.
+    ``result`` (4): wall evaluations, pushes, sweeps that moved a ball, 1 if converged.
     """
     n = x.shape[0]
     f = pairs.shape[0]
@@ -284,10 +294,10 @@ def separate_gauss_seidel(
             # 1% and an absolute 1e-9 m below the clearance: float32 rounding of the walls
             c = wp.float64(wall_clearance(wp.vec3(xa), r32[a], b, reach))
             clear[a] = c * wp.float64(0.99) - wp.float64(1.0e-9)
-    it = int(0)
-    conv = int(0)
+    it = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    conv = int(0)  # noqa: UP018 (a dynamic Warp variable)
     while it < max_iter:
-        nact = int(0)
+        nact = int(0)  # noqa: UP018 (a dynamic Warp variable)
         for k in range(f):
             i = pairs[k][0]
             j = pairs[k][1]
@@ -324,8 +334,8 @@ def separate_gauss_seidel(
                 if use_walls != 0:
                     # a wall that pushes one ball back makes the other take the rest at once
                     for _try in range(4):
-                        mi = int(0)
-                        mj = int(0)
+                        mi = int(0)  # noqa: UP018 (a dynamic Warp variable)
+                        mj = int(0)  # noqa: UP018 (a dynamic Warp variable)
                         if wi > zero:
                             xi, mi = wall_project(xi, i, x_prev, r32, b, x_ref, clear, result)
                         if wj > zero:
@@ -376,7 +386,7 @@ def contact_impulses_gauss_seidel(
     f = pairs.shape[0]
     zero = wp.float64(0.0)
     for _pass in range(passes):
-        napp = int(0)
+        napp = int(0)  # noqa: UP018 (a dynamic Warp variable)
         for k in range(f):
             i = pairs[k][0]
             j = pairs[k][1]

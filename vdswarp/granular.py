@@ -9,29 +9,38 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    previous one when the voronoi module offers it, else :func:`vdswarp.voronoi.build`
    (:func:`update_diagram`). Its faces (neighbour pairs) plus each hidden ball's container are the
    contact candidates.
-4. ``resolve`` (vectorised numpy over pairs, no per-ball loop):
+4. ``resolve`` (Warp kernels of ``kernels/granular.py`` on the CPU device, float64 positions; the
+   diagram lives on the CPU, so the pairs never leave it):
 
-   a. *first contact*: every candidate pair with ``d < r_i + r_j`` gets the time of impact
-      ``tau`` of the step's motion (the point C where the balls touch, Figure 6.11); each ball moves
-      back along its motion to its earliest contact, ``x = p + tau (x_1 - p)``, and the rest of its
-      motion is projected on the contact's tangent plane (it slides on, so a ball resting on others
-      never freezes);
-   b. *separation*: pairs that still overlap (a slide is second-order into the neighbour, or a
-      move created a new contact) are pushed apart along their normal, inverse-mass weighted
-      (Jacobi, averaged over each ball's contacts), until the largest overlap is below
-      ``tolerance * r_min`` (positions are checked after rounding to float32, the device's precision);
-   c. *velocities*: for every pair that was in contact the relative velocity is reflected about the
-      contact normal with restitution ``e`` and Coulomb friction ``mu`` (equal and opposite
-      impulses: momentum is conserved, energy never gained by a single contact), a few Jacobi passes
-      until no contact approaches.
-5. ``walls``: the model's walls and meshes re-applied (swept from the step's start positions), on
-   the device; if they pushed a ball into another, 4b-4c run again (up to ``max_outer`` rounds).
-6. A certificate on a ``wp.HashGrid`` (``kernels/granular.py``) lists every pair still overlapping;
-   pairs the diagram did not give are added and resolved (``stats["missed_pairs"]`` counts them; 0
-   in every test so far). Balls that cannot be separated in ``max_iterations`` return to their
-   start positions (``stats["reverted"]``), which were overlap-free, so the step always ends with
-   no overlap beyond tolerance as long as it started without one.
-7. ``to_device``: positions and velocities back.
+   a. *first contact* (``first_contact_toi`` / ``_owner`` / ``_move``, one thread per pair, then per
+      ball): every candidate pair with ``d < r_i + r_j`` gets the time of impact ``tau`` of the
+      step's motion (the point C where the balls touch, Figure 6.11); each ball takes its earliest
+      contact (atomic min over its pairs), moves back along its motion to it,
+      ``x = p + tau (x_1 - p)``, and the rest of its motion is projected on the contact's tangent
+      plane (it slides on, so a ball resting on others never freezes);
+   b. *separation* (``separate_gauss_seidel``): pairs that still overlap (a slide is second-order
+      into the neighbour, or a move created a new contact) are pushed ``gap`` apart along their
+      normal in projected Gauss-Seidel sweeps over the pairs, sorted bottom-up along gravity; each
+      ball moved is put back inside the walls at once (the model's own wall functions, swept from
+      the step's start), and when a wall holds one ball of a pair the other takes the rest. The
+      first ``max_iterations // 2`` sweeps use shock propagation (of two balls the lower one holds
+      still, so a resting heap is lifted in one sweep instead of being squeezed into the floor),
+      then inverse-mass weights. Sweeps stop when one changes nothing: every pair is then below
+      ``tolerance * r_min / 2`` at float32 positions (the device's precision);
+   c. *velocities* (``contact_impulses_gauss_seidel``): for every pair that was in contact the
+      relative velocity is reflected about the contact normal with restitution ``e`` and Coulomb
+      friction ``mu`` (sequential equal and opposite impulses: momentum is conserved, energy never
+      gained by a single contact), a few sweeps until no contact approaches.
+5. ``walls``: the model's walls and meshes re-applied on the device (swept from the step's start
+   positions); then a certificate on a ``wp.HashGrid`` (``kernels/granular.py``, depths in float64)
+   lists every pair still overlapping by more than ``tolerance * r_min``; if there are any, pairs
+   the candidates did not hold are added (``stats["missed_pairs"]``: pairs that already overlapped
+   at the positions the diagram was built on, a diagram failure, 0 in every test;
+   ``stats["new_pairs"]``: contacts the resolution's own moves made) and 4b-4c run again (up to
+   ``max_outer`` rounds). Balls that cannot be separated return to their start positions
+   (``stats["reverted"]``), which were overlap-free, so the step always ends with no overlap
+   beyond tolerance as long as it started without one.
+6. ``to_device``: positions and velocities back.
 
 Per-phase wall times accumulate in :attr:`GranularSolver.timers` (:class:`PhaseTimers`).
 
@@ -87,15 +96,18 @@ class GranularParams:
         friction: ball-ball Coulomb friction coefficient ``mu`` >= 0.
         sph_substeps: SPH substeps per granular step (each ``dt / sph_substeps``).
         tolerance: largest overlap left, relative to the smallest radius (1e-6).
-        max_iterations: separation passes before stuck balls return to their start positions.
+        max_iterations: Gauss-Seidel separation sweeps per round (the first half with shock
+            propagation) before another round, and after ``max_outer`` rounds stuck balls return to
+            their start positions.
         max_outer: rounds of walls + re-separation.
-        velocity_passes: Jacobi passes of the contact impulses.
+        velocity_passes: Gauss-Seidel sweeps of the contact impulses.
         diagram_device: Warp device of the Voronoi diagram ("cpu").
         diagram_update: repair the previous diagram (``Diagram.update``) instead of rebuilding.
         gap: separation aimed at when pushing balls apart, relative to the smallest radius
             (at least 8 float32 ulps of the coordinates); larger than ``tolerance`` so that the
-            Jacobi passes stop early.
-        relaxation: over-relaxation factor of the Jacobi separation passes (1 to 1.9).
+            sweeps stop early.
+        relaxation: over-relaxation factor of the separation pushes (1: each push exactly to
+            ``gap``; more leaves extra space between balls).
         contacts: where contact candidates come from: ``"diagram"`` (the Voronoi diagram, the
             thesis's method) or ``"grid"`` (a Warp hash grid of pairs within reach of each other, a
             cross-check and a fallback).
@@ -302,7 +314,9 @@ class HostWalls:
     def __init__(self, boundaries, x_prev, radii):
         self.enabled = boundaries is not None
         self.b = boundaries if boundaries is not None else _no_walls()
-        self.x_prev = wp.array(np.asarray(x_prev, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=_HOST)
+        self.x_prev = wp.array(
+            np.asarray(x_prev, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=_HOST
+        )
         self.r32 = wp.array(np.asarray(radii, dtype=np.float32).ravel(), dtype=float, device=_HOST)
 
 
@@ -347,7 +361,9 @@ def host_boundaries(model: SPHModel):
     if model.wp_mesh is not None:
         keep = wp.Mesh(
             points=wp.array(np.asarray(model.mesh.vertices, dtype=np.float32), dtype=wp.vec3, device=_HOST),
-            indices=wp.array(np.asarray(model.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device=_HOST),
+            indices=wp.array(
+                np.asarray(model.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device=_HOST
+            ),
         )
         b.mesh = keep.id
     return b, keep
@@ -375,7 +391,9 @@ def _first_contact(p, x1, r, pairs, tol, gap):
         outputs=[active, tau, tau_ball],
         device=_HOST,
     )
-    wp.launch(_kg.first_contact_owner, dim=f, inputs=[wpairs, active, tau, tau_ball], outputs=[owner], device=_HOST)
+    wp.launch(
+        _kg.first_contact_owner, dim=f, inputs=[wpairs, active, tau, tau_ball], outputs=[owner], device=_HOST
+    )
     wp.launch(
         _kg.first_contact_move,
         dim=n,
@@ -400,14 +418,16 @@ def _separate(
     up=(0.0, 0.0, 1.0),
     shock_sweeps=None,
 ):
-    """Step 4b: projected Gauss-Seidel push-apart until no pair of ``pairs`` overlaps by more than ``tol``.
+    """Step 4b: projected Gauss-Seidel push-apart until no pair overlaps by more than ``tol / 2``.
 
-    ``pinned`` balls (held by a wall) do not move unless both balls of a pair are pinned; then the
-    pair splits the correction equally. With ``walls`` (:class:`HostWalls`) every ball moved is
-    projected back inside the walls at once and is pinned from then on (one kernel,
-    :func:`kernels.granular.separate_gauss_seidel`). Pairs are visited in the given order.
+    One kernel launch (:func:`kernels.granular.separate_gauss_seidel`, ``dim=1``). ``pinned`` balls
+    do not move unless both balls of a pair are pinned (then they split the correction). With
+    ``walls`` (:class:`HostWalls`) every ball moved is projected back inside the walls at once; a
+    wall holding one ball of a pair makes the other take the rest. The first ``shock_sweeps``
+    sweeps (default ``max_iter // 2``) let the lower ball of a pair (along ``up``) hold still.
+    Pairs are visited in the given order.
 
-    Returns (x, touched mask over pairs, sweeps, converged, pinned mask).
+    Returns (x, touched mask over pairs, sweeps that moved a ball, converged).
     """
     n, f = len(r), len(pairs)
     pin = np.zeros(n, dtype=np.int32) if pinned is None else np.asarray(pinned, dtype=np.int32).copy()
@@ -538,13 +558,16 @@ def resolve_overlaps(
         params.friction,
         params.velocity_passes,
     )
-    return x, v, {
-        "contacts": int(touched.sum()),
-        "iterations": iters,
-        "converged": ok,
-        "touched": touched,
-    }
-
+    return (
+        x,
+        v,
+        {
+            "contacts": int(touched.sum()),
+            "iterations": iters,
+            "converged": ok,
+            "touched": touched,
+        },
+    )
 
 
 def _default_gap(x, r, rel: float = 1e-4) -> float:
