@@ -614,9 +614,9 @@ def _trace_all(
     if prior is not None:
         pq, pp, pt, pqueued = prior
         pq, proot, pp, pt = b.canonical(pq, pp, pt)
-        if (proot < 0).any():
-            raise RuntimeError("internal: a kept vertex is no longer a tangent sphere")
-        prior_ids, _ = table.lookup_or_add(pq, proot, pp, pt, np.zeros(len(pq), bool))
+        # a vertex whose four systems are all ill-conditioned keeps its traced coordinates (as in
+        # tracing itself) and root key 0
+        prior_ids, _ = table.lookup_or_add(pq, np.maximum(proot, 0), pp, pt, np.zeros(len(pq), bool))
         table.queued[prior_ids] = pqueued
         if skip_hint is not None:
             table.queued[prior_ids[skip_hint[0]], skip_hint[1]] = True
