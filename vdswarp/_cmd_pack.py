@@ -64,13 +64,8 @@ def _check_output(path):
     if path is None:
         return
     ext = Path(path).suffix.lower()
-    if ext not in (".xyzr", ".txt", ".npz", ".ply", ".usd", ".usda", ".usdc"):
-        raise UserError(f"--output {path}: unknown format {ext!r} (use .xyzr, .npz, .ply or .usd)")
-    if ext.startswith(".usd"):
-        try:
-            from . import usd  # noqa: F401
-        except ImportError:
-            raise UserError(f"--output {path}: the USD writer (vdswarp.usd) is not available yet; use .xyzr/.npz/.ply") from None
+    if ext not in (".xyzr", ".txt", ".npz", ".ply", ".usd", ".usda"):
+        raise UserError(f"--output {path}: unknown format {ext!r} (use .xyzr, .npz, .ply, .usd or .usda)")
     parent = Path(path).resolve().parent
     if not parent.is_dir():
         raise UserError(f"--output {path}: folder {parent} does not exist")
@@ -115,9 +110,11 @@ def run(a) -> int:
         if ext == ".ply":
             write_ply_spheres(a.output, res.centers, res.radii)
         elif ext.startswith(".usd"):
-            from . import usd
+            from .usd import UsdWriter
 
-            usd.write_balls(a.output, res.centers, res.radii)
+            w = UsdWriter(a.output, fps=1.0)  # one frame: the packing (UsdGeom.Points, widths = 2 r)
+            w.write_frame(0, res.centers, res.radii)
+            w.close()
         else:
             write_balls(a.output, res.centers, res.radii)
     if a.stats:

@@ -431,7 +431,26 @@ def _diagram(prev, centers, radii, n_old):
             return prev.insert(centers[n_old:], radii[n_old:]), "insert"
         except NotImplementedError:
             pass
+        except RuntimeError as e:  # an internal insert failure: rebuild from scratch (and say so)
+            _report_insert_failure(centers, radii, n_old, e)
+            return voronoi.build(centers, radii), "insert+rebuild"
     return voronoi.build(centers, radii), "build"
+
+
+INSERT_FAILURE_DIR = None  # set to a folder to save reproducers (centers, radii, n_old) of failures
+
+
+def _report_insert_failure(centers, radii, n_old, err):
+    import warnings
+
+    msg = f"Diagram.insert failed ({err}); rebuilt the diagram of {len(radii)} generators from scratch"
+    if INSERT_FAILURE_DIR is not None:
+        from pathlib import Path
+
+        f = Path(INSERT_FAILURE_DIR) / f"insert_failure_{len(radii)}_{n_old}.npz"
+        np.savez(f, centers=centers, radii=radii, n_old=n_old)
+        msg += f"; reproducer {f}"
+    warnings.warn(msg, RuntimeWarning, stacklevel=3)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -797,7 +816,8 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
         gens_r = np.concatenate([np.zeros(m), balls_r])
         cur = {"found": 0, "outside": 0, "tested": 0, "accepted": 0}
         if len(gens_r) >= 1:
-            d, diag_mode = _diagram(d, gens_c, gens_r, n_old)
+            d, mode_now = _diagram(d, gens_c, gens_r, n_old)
+            diag_mode = mode_now if diag_mode != "insert+rebuild" else diag_mode
         new_mask = np.zeros(len(gens_r), dtype=bool)
         new_mask[n_old:] = True
         # candidates from the diagram: vertices involving new generators
