@@ -716,6 +716,11 @@ def trace_edge(
                             if not root_admissible(tri, tr, rmin4):
                                 continue
                             mr = roots[2 * w + 1]
+                            # drop roots that round-off made meaningless (near-singular systems)
+                            pr = trisector_point(tri, tr, mr)
+                            tol_r = wp.float64(1.0e-7) * (tri.scale + wp.abs(tr))
+                            if wp.abs(wp.length(pr - E) - re - tr) > tol_r or wp.abs(wp.length(pr - A) - ra - tr) > tol_r:
+                                continue
                             s = trisector_param(tri, tr, mr)
                             dl = dir * (s - s0)
                             if tri.kind == TRI_ELLIPSE:
@@ -928,6 +933,8 @@ def slide_face(
                                 continue
                             if not root_admissible(tri, tr, rmin3):
                                 continue
+                            if tr > FAR_FACTOR * r_all:
+                                continue  # beyond the far radius: at infinity
                             p = trisector_point(tri, tr, roots[2 * s + 1])
                             y = wp.dot(p - p0, w)
                             if y <= wp.float64(1.0e-12) * (ra + rb + wp.length(B - A) + wp.abs(t0)):
