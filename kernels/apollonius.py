@@ -1251,6 +1251,49 @@ def edge_arc(
     return wp.vec3d(s0, wp.max(dir * (s1 - s0), zero), dir)
 
 
+@wp.struct
+class EdgeArc:
+    tri: Trisector
+    arc: wp.vec3d  # (s_start, delta, dir), see :func:`edge_arc`
+
+
+@wp.func
+def edge_geometry(
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    triples: wp.array(dtype=wp.vec3i),
+    ev: wp.array(dtype=wp.vec2i),
+    edirs: wp.array(dtype=wp.float64),
+    vp: wp.array(dtype=wp.vec3d),
+    vt: wp.array(dtype=wp.float64),
+    i: int,
+    t_far: wp.float64,
+) -> EdgeArc:
+    """Trisector and arc of edge i (end vertices ev[i], -1 for none)."""
+    tr3 = triples[i]
+    out = EdgeArc()
+    out.tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    if out.tri.kind == TRI_NONE:
+        return out
+    v = ev[i]
+    has0 = int(0)
+    has1 = int(0)
+    p0 = wp.vec3d()
+    p1 = wp.vec3d()
+    t0 = wp.float64(0.0)
+    t1 = wp.float64(0.0)
+    if v[0] >= 0:
+        has0 = 1
+        p0 = vp[v[0]]
+        t0 = vt[v[0]]
+    if v[1] >= 0:
+        has1 = 1
+        p1 = vp[v[1]]
+        t1 = vt[v[1]]
+    out.arc = edge_arc(out.tri, p0, t0, has0, p1, t1, has1, edirs[i], t_far)
+    return out
+
+
 @wp.kernel
 def edge_points_at_radius(
     centers: wp.array(dtype=wp.vec3d),
@@ -1267,29 +1310,13 @@ def edge_points_at_radius(
 ):
     """Points of edge i whose tangent sphere has radius ``radius`` (0, 1 or 2 of them)."""
     i = wp.tid()
-    tr3 = triples[i]
-    A = centers[tr3[0]]
-    tri = make_trisector(A, radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
     out_n[i] = 0
+    ea = edge_geometry(centers, radii, triples, ev, edirs, vp, vt, i, wp.max(t_far, radius * wp.float64(2.0)))
+    tri = ea.tri
     if tri.kind == TRI_NONE:
         return
-    v = ev[i]
-    has0 = int(0)
-    has1 = int(0)
-    p0 = wp.vec3d()
-    p1 = wp.vec3d()
-    t0 = wp.float64(0.0)
-    t1 = wp.float64(0.0)
-    if v[0] >= 0:
-        has0 = 1
-        p0 = vp[v[0]]
-        t0 = vt[v[0]]
-    if v[1] >= 0:
-        has1 = 1
-        p1 = vp[v[1]]
-        t1 = vt[v[1]]
-    arc = edge_arc(tri, p0, t0, has0, p1, t1, has1, edirs[i], wp.max(t_far, radius * wp.float64(2.0)))
-    if tri.kind == TRI_OPEN and has1 == 0:
+    arc = ea.arc
+    if tri.kind == TRI_OPEN and ev[i][1] < 0:
         arc[1] = F64_INF
     cnt = int(0)
     for k in range(2):
@@ -1343,28 +1370,12 @@ def edge_bezier_pieces(
     tid = wp.tid()
     i = tid / pieces
     j = tid - i * pieces
-    tr3 = triples[i]
-    A = centers[tr3[0]]
-    tri = make_trisector(A, radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
     out_w[tid] = wp.float64(-1.0)
+    ea = edge_geometry(centers, radii, triples, ev, edirs, vp, vt, i, t_far)
+    tri = ea.tri
     if tri.kind == TRI_NONE:
         return
-    v = ev[i]
-    has0 = int(0)
-    has1 = int(0)
-    p0 = wp.vec3d()
-    p1 = wp.vec3d()
-    t0 = wp.float64(0.0)
-    t1 = wp.float64(0.0)
-    if v[0] >= 0:
-        has0 = 1
-        p0 = vp[v[0]]
-        t0 = vt[v[0]]
-    if v[1] >= 0:
-        has1 = 1
-        p1 = vp[v[1]]
-        t1 = vt[v[1]]
-    arc = edge_arc(tri, p0, t0, has0, p1, t1, has1, edirs[i], t_far)
+    arc = ea.arc
     dir = arc[2]
     sa = arc[0] + dir * arc[1] * wp.float64(j) / wp.float64(pieces)
     sb = arc[0] + dir * arc[1] * wp.float64(j + 1) / wp.float64(pieces)
