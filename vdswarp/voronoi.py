@@ -22,8 +22,9 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    left. The edge from w back to v is marked traced when v -> w is traced.
 4. Every search is certified: candidates come from a grid query around c_a whose radius covers
    every ball that can enter any sphere of the traced arc (|c_e - c_a| < r_a + r_e + 2 t_max); the
-   radius grows until it does. So no step scans all balls, except the proof that an open edge goes
-   to infinity, whose swept spheres are unbounded.
+   radius grows until it does; an open edge's tail to infinity is certified by a wedge test, so no
+   step scans all balls. Roots whose tangency residual exceeds 1e-7 of the triple's scale (round-off
+   in near-singular systems) are discarded rather than traced.
 
 Degenerate input (five or more balls tangent to one empty sphere, as on cubic or FCC lattices):
 tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
@@ -255,9 +256,6 @@ def _pairs_to_csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return off, j
 
 
-_COMB2 = np.array([(a, b) for a in range(4) for b in range(a + 1, 4)])
-
-
 class _VertexTable:
     """Growing table of canonical vertices, deduplicated by (quadruple, root)."""
 
@@ -355,10 +353,7 @@ class _Builder:
         self.wr = wp.array(radii, dtype=wp.float64, device=device)
         self.rmax = float(radii.max())
         # initial slide search radius beyond the start sphere: about one ball spacing
-        import os
-
-        self.r_guess = float(os.environ.get("VDSWARP_RGUESS", "0.5")) * self.grid.spacing
-        self.timing = {}
+        self.r_guess = 0.5 * self.grid.spacing
         self.work = {}
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
@@ -813,12 +808,10 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
     if V:
         # all pairs of each vertex's generator set
         cnt = deg
-        vv = np.repeat(np.arange(V), cnt)
         for a in range(int(cnt.max())):
             for c2 in range(a + 1, int(cnt.max())):
                 m = cnt > c2
                 pairs.append(np.column_stack([gb_s[goff[:-1][m] + a], gb_s[goff[:-1][m] + c2]]))
-        del vv
     for arr in (edge_balls, closed_edges):
         if len(arr):
             pairs += [arr[:, [0, 1]], arr[:, [0, 2]], arr[:, [1, 2]]]
