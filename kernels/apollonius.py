@@ -341,19 +341,106 @@ def piece_ranges(
 
 
 @wp.func
-def piece_bound(
-    tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, k: int,
-    t0: wp.float64, mu0: wp.float64, t1: wp.float64, mu1: wp.float64,
-) -> wp.vec4d:
-    return arc_bound(tri, piece_ranges(tri, s0, dir, delta, k, t0, mu0, t1, mu1))
+def arc_tangent_tm(tri: Trisector, t: wp.float64, mu: wp.float64) -> wp.vec2d:
+    """Tangent of the trisector in the (t, mu) plane, towards increasing curve parameter."""
+    if tri.kind == TRI_ELLIPSE:
+        # t = tc + at cos(s), mu = mu_ax sin(s)
+        return wp.vec2d(-tri.at * mu / tri.mu_ax, tri.mu_ax * (t - tri.tc) / tri.at)
+    # open branch, s = mu: dt/dmu = mu / (alpha t + beta), alpha t + beta >= 0
+    return wp.vec2d(mu, tri.alpha * t + tri.beta)
 
 
 @wp.func
-def piece_thi(
+def cross2(u: wp.vec2d, v: wp.vec2d) -> wp.float64:
+    return u[0] * v[1] - u[1] * v[0]
+
+
+@wp.func
+def piece_hull(
     tri: Trisector, s0: wp.float64, dir: wp.float64, delta: wp.float64, k: int,
-    t0: wp.float64, mu0: wp.float64, t1: wp.float64, mu1: wp.float64,
-) -> wp.float64:
-    return piece_ranges(tri, s0, dir, delta, k, t0, mu0, t1, mu1)[1]
+    t0: wp.float64, mu0: wp.float64, t1: wp.float64, mu1: wp.float64, R: wp.vec4d,
+) -> wp.mat44d:
+    """Four points (t, mu) in columns 0, 1 whose convex hull contains piece k of the arc.
+
+    A conic arc that turns by less than pi lies in the triangle of its end points and the
+    intersection X of its end tangents (convexity is affine-invariant, so this holds in the
+    (t, mu) plane). Far along an open branch the arc is nearly straight and the triangle is far
+    thinner than the (t, mu) rectangle ``R``, which is the fallback when the tangents are nearly
+    parallel or do not meet ahead, and whenever X falls outside ``R`` (a piece through an extreme
+    of t or mu); otherwise the triangle lies inside the rectangle. The triangle is inflated by 1e-9 of the chord (X by 1e-9 of the
+    chord away from it) to absorb round-off; its fourth row repeats X.
+    """
+    q = wp.float64(0.25)
+    zero = wp.float64(0.0)
+    sa = s0 + dir * delta * q * wp.float64(k)
+    sb = s0 + dir * delta * q * wp.float64(k + 1)
+    ta = trisector_t_at(tri, sa)
+    ma = trisector_mu_at(tri, sa)
+    tb = trisector_t_at(tri, sb)
+    mb = trisector_mu_at(tri, sb)
+    if k == 0:
+        ta = t0
+        ma = mu0
+    if k == 3:
+        tb = t1
+        mb = mu1
+    m = wp.mat44d()
+    m[0] = wp.vec4d(R[0], R[2], zero, zero)
+    m[1] = wp.vec4d(R[1], R[2], zero, zero)
+    m[2] = wp.vec4d(R[0], R[3], zero, zero)
+    m[3] = wp.vec4d(R[1], R[3], zero, zero)
+    Ta = arc_tangent_tm(tri, ta, ma) * dir
+    Tb = arc_tangent_tm(tri, tb, mb) * dir
+    ch = wp.vec2d(tb - ta, mb - ma)
+    L = wp.length(ch)
+    if L <= zero:
+        return m
+    u = ch / L
+    ca = wp.dot(u, Ta)
+    cb = wp.dot(u, Tb)
+    sa_ = cross2(u, Ta)
+    sb_ = cross2(u, Tb)
+    # a convex piece turning by less than pi: the end tangents lie on opposite sides of the chord
+    if sa_ * sb_ > zero:
+        return m
+    tiny = wp.float64(1.0e-12)
+    x = wp.float64(0.5) * L
+    h = zero
+    if ca > zero and cb > zero:
+        # both tangents lean forward: X from the base angles (well conditioned when nearly straight)
+        tan_a = wp.abs(sa_) / ca
+        tan_b = wp.abs(sb_) / cb
+        if tan_a > tiny and tan_b > tiny:
+            x = L * tan_b / (tan_a + tan_b)
+            h = x * tan_a
+        elif tan_a > tiny or tan_b > tiny:
+            return m
+    else:
+        # an obtuse base angle: intersect the tangent lines (the turn is far from 0 here)
+        det = cross2(Ta, Tb)
+        if wp.abs(det) <= wp.float64(1.0e-6) * wp.length(Ta) * wp.length(Tb):
+            return m
+        lam = cross2(ch, Tb) / det
+        nu = cross2(ch, Ta) / det
+        if lam < zero or nu > zero:
+            return m
+        Xv = lam * Ta
+        x = wp.dot(Xv, u)
+        h = wp.abs(cross2(u, Xv))
+    if wp.float64(0.5) * L * h >= (R[1] - R[0]) * (R[3] - R[2]):
+        return m  # through an extreme of t or mu: the rectangle is the smaller hull
+    nrm = wp.vec2d(-u[1], u[0])
+    if sa_ < zero:
+        nrm = -nrm
+    eps = wp.float64(1.0e-9) * L + wp.float64(1.0e-13) * (wp.abs(ta) + wp.abs(ma) + wp.abs(tb) + wp.abs(mb))
+    Pa = wp.vec2d(ta, ma) - eps * (u + nrm)
+    Pb = wp.vec2d(tb, mb) + eps * (u - nrm)
+    X = wp.vec2d(ta, ma) + x * u + (h + eps) * nrm
+    m[0] = wp.vec4d(Pa[0], Pa[1], zero, zero)
+    m[1] = wp.vec4d(Pb[0], Pb[1], zero, zero)
+    m[2] = wp.vec4d(X[0], X[1], zero, zero)
+    m[3] = wp.vec4d(X[0], X[1], zero, zero)
+    return m
 
 
 @wp.func
@@ -423,16 +510,12 @@ def arc_bound(tri: Trisector, rg: wp.vec4d) -> wp.vec4d:
 
 
 @wp.func
-def corner_table(tri: Trisector, A: wp.vec3d, ra: wp.float64, R: wp.vec4d) -> wp.mat44d:
-    """Rows (x, y, z, t) of the corners of the (t, mu) rectangle R."""
+def corner_table(tri: Trisector, A: wp.vec3d, ra: wp.float64, H: wp.mat44d) -> wp.mat44d:
+    """Rows (x, y, z, t) of the corners (t, mu) of a piece's hull (see :func:`piece_hull`)."""
     m = wp.mat44d()
     for k in range(4):
-        tc = R[0]
-        if k == 1 or k == 3:
-            tc = R[1]
-        mc = R[2]
-        if k >= 2:
-            mc = R[3]
+        tc = H[k][0]
+        mc = H[k][1]
         pc = trisector_point(tri, tc, mc)
         m[k] = wp.vec4d(pc[0], pc[1], pc[2], tc)
     return m
@@ -568,17 +651,31 @@ def trace_edge(
     if tri.kind == TRI_ELLIPSE:
         D = wp.min(full, D / wp.max(tri.at, tri.mu_ax))
     big_r = wp.float64(4.0) * (r_guess + rmax)
+    if tri.kind == TRI_OPEN and t0 > big_r and -dir * s0 > zero and D > -dir * s0:
+        D = -dir * s0  # a big sphere descends to the bottom of its branch first (see below)
     t_tail = wp.float64(2.0) * r_all
     tail = bool(False)
+    # the search covers the arc in segments [D_lo, D]: the part before D_lo is certified, and the
+    # best root found so far (possibly beyond D) is kept across segments
+    D_lo = zero
+    t_lo = t0
+    mu_lo = mu0
+    best = F64_INF
+    second = F64_INF
+    best_e = int(-1)
+    best_t = zero
+    best_mu = zero
     for _it in range(80):
         res.niter = res.niter + 1
         send = s0 + dir * D
         t_end = trisector_t_at(tri, send)
         mu_end = trisector_mu_at(tri, send)
-        R0 = piece_ranges(tri, s0, dir, D, 0, t0, mu0, t_end, mu_end)
-        R1 = piece_ranges(tri, s0, dir, D, 1, t0, mu0, t_end, mu_end)
-        R2 = piece_ranges(tri, s0, dir, D, 2, t0, mu0, t_end, mu_end)
-        R3 = piece_ranges(tri, s0, dir, D, 3, t0, mu0, t_end, mu_end)
+        sg0 = s0 + dir * D_lo
+        sgl = D - D_lo
+        R0 = piece_ranges(tri, sg0, dir, sgl, 0, t_lo, mu_lo, t_end, mu_end)
+        R1 = piece_ranges(tri, sg0, dir, sgl, 1, t_lo, mu_lo, t_end, mu_end)
+        R2 = piece_ranges(tri, sg0, dir, sgl, 2, t_lo, mu_lo, t_end, mu_end)
+        R3 = piece_ranges(tri, sg0, dir, sgl, 3, t_lo, mu_lo, t_end, mu_end)
         S0 = inflate(arc_bound(tri, R0), rmax)
         S1 = inflate(arc_bound(tri, R1), rmax)
         S2 = inflate(arc_bound(tri, R2), rmax)
@@ -587,10 +684,10 @@ def trace_edge(
         big1 = S1[3] > big_r
         big2 = S2[3] > big_r
         big3 = S3[3] > big_r
-        M0 = corner_table(tri, A, ra, R0)
-        M1 = corner_table(tri, A, ra, R1)
-        M2 = corner_table(tri, A, ra, R2)
-        M3 = corner_table(tri, A, ra, R3)
+        M0 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 0, t_lo, mu_lo, t_end, mu_end, R0))
+        M1 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 1, t_lo, mu_lo, t_end, mu_end, R1))
+        M2 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 2, t_lo, mu_lo, t_end, mu_end, R2))
+        M3 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 3, t_lo, mu_lo, t_end, mu_end, R3))
         D0 = corner_excess(A, ra, M0)
         D1 = corner_excess(A, ra, M1)
         D2 = corner_excess(A, ra, M2)
@@ -638,11 +735,6 @@ def trace_edge(
         RA2 = RA * RA
         RB2 = RB * RB
         RC2 = RC * RC
-        best = F64_INF
-        second = F64_INF
-        best_e = int(-1)
-        best_t = zero
-        best_mu = zero
         bi0 = i0 / 4
         bj0 = j0 / 4
         bk0 = k0 / 4
@@ -763,18 +855,36 @@ def trace_edge(
             return res
         if tail:
             return res  # certified: nothing on the arc nor on its tail
+        D_lo = D
+        t_lo = t_end
+        mu_lo = mu_end
+        bottom = -dir * s0  # where a descending open arc reaches the bottom of its branch
         if best_e >= 0:
             D = best * (one + wp.float64(1.0e-12))
+            if tri.kind == TRI_OPEN and bottom > D_lo * (one + wp.float64(1.0e-9)) and D > bottom:
+                D = bottom  # segments never cross the bottom: their pieces stay monotone, hulls thin
         elif tri.kind == TRI_ELLIPSE:
             if D >= full:
                 return res  # a full turn met nothing: closed edge
             D = wp.min(full, D * two)
         else:
             D = D * two + r_guess
+            if bottom > D_lo * (one + wp.float64(1.0e-9)) and D > bottom:
+                D = bottom
             if trisector_t_at(tri, s0 + dir * D) > t_far and dir * trisector_mu_at(tri, s0 + dir * D) > zero:
                 return res  # the arc reaches the far radius: an unbounded edge
             if trisector_t_at(tri, s0 + dir * D) > t_tail and dir * trisector_mu_at(tri, s0 + dir * D) > zero and tri.alpha > wp.float64(1.0e-6):
                 tail = True
+        if tri.kind == TRI_ELLIPSE and tri.tc + tri.at > big_r:
+            # on a big ellipse segments end at the extremes of t and mu (monotone pieces, thin hulls)
+            qa = wp.float64(1.5707963267948966)
+            s_lo = s0 + dir * D_lo
+            s_x = qa * wp.floor(s_lo / qa + wp.float64(1.0))
+            if dir < zero:
+                s_x = qa * wp.ceil(s_lo / qa - wp.float64(1.0))
+            ext = dir * (s_x - s0)
+            if ext > D_lo and D > ext:
+                D = ext
     return res
 
 

@@ -257,19 +257,40 @@ def _pairs_to_csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _VertexTable:
-    """Growing table of canonical vertices, deduplicated by (quadruple, root)."""
+    """Growing table of canonical vertices, deduplicated by (quadruple, root).
+
+    Rows live in capacity-doubling arrays (the attributes are views of the filled part); a sorted
+    index of the keys is kept by insertion, so a lookup costs O(batch log V + V) memory moves
+    rather than a full re-sort per round.
+    """
+
+    _FIELDS = (("quads", (4,), np.int64), ("p", (3,), np.float64), ("t", (), np.float64),
+               ("degenerate", (), bool), ("queued", (4,), bool))
 
     def __init__(self, n: int):
         self.n = max(n, 1)
-        self.keys_hi = np.zeros(0, dtype=np.int64)
-        self.keys_lo = np.zeros(0, dtype=np.int64)
-        self.quads = np.zeros((0, 4), dtype=np.int64)
-        self.p = np.zeros((0, 3))
-        self.t = np.zeros(0)
-        self.degenerate = np.zeros(0, dtype=bool)
-        self.queued = np.zeros((0, 4), dtype=bool)
-        # sorted index for lookups
-        self._order = np.zeros(0, dtype=np.int64)
+        self.size = 0
+        self._buf = {name: np.zeros((16,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
+        # sorted index: keys (hi, lo) in lexicographic order and the row id of each
+        self._sh = np.zeros(0, dtype=np.int64)
+        self._sl = np.zeros(0, dtype=np.int64)
+        self._sid = np.zeros(0, dtype=np.int64)
+
+    def __getattr__(self, name):
+        buf = self.__dict__.get("_buf")
+        if buf is not None and name in buf:
+            return buf[name][: self.size]
+        raise AttributeError(name)
+
+    def _grow(self, need: int):
+        cap = len(self._buf["t"])
+        if need <= cap:
+            return
+        cap = max(need, 2 * cap)
+        for name, shape, dt in self._FIELDS:
+            nb = np.zeros((cap,) + shape, dtype=dt)
+            nb[: self.size] = self._buf[name][: self.size]
+            self._buf[name] = nb
 
     def _key(self, q, root):
         n = self.n
@@ -289,52 +310,48 @@ class _VertexTable:
         first = np.ones(m, dtype=bool)
         first[1:] = (hs[1:] != hs[:-1]) | (ls[1:] != ls[:-1])
         grp = np.cumsum(first) - 1
-        uniq_rows = order[first]
+        uniq_rows = order[first]  # sorted by (hi, lo)
+        uh, ul = hs[first], ls[first]
         ids_u = np.full(len(uniq_rows), -1, dtype=np.int64)
-        # look up in the table
-        if len(self.keys_hi):
-            th = self.keys_hi[self._order]
-            tl = self.keys_lo[self._order]
-            uh, ul = hi[uniq_rows], lo[uniq_rows]
-            pos = np.searchsorted(th, uh, side="left")
-            end = np.searchsorted(th, uh, side="right")
-            # resolve lo within runs of equal hi (runs are short)
-            for _ in range(8):
-                active = pos < end
-                if not active.any():
-                    break
-                hit = active & (tl[np.minimum(pos, len(tl) - 1)] == ul)
-                ids_u[hit] = self._order[pos[hit]]
-                pos = np.where(hit | ~active, end, pos + 1)
-            left = (pos < end) & (ids_u < 0)
-            for r in np.nonzero(left)[0]:  # very long runs only
-                seg = np.arange(pos[r], end[r])
-                w = seg[tl[seg] == ul[r]]
-                if len(w):
-                    ids_u[r] = self._order[w[0]]
+        # look up in the sorted index; pos ends at the lexicographic insertion point
+        th, tl = self._sh, self._sl
+        pos = np.searchsorted(th, uh, side="left")
+        end = np.searchsorted(th, uh, side="right")
+        while True:
+            run = pos < end
+            if not run.any():
+                break
+            pc = np.minimum(pos, max(len(tl) - 1, 0))
+            hit = run & (tl[pc] == ul)
+            ids_u[hit] = self._sid[pos[hit]]
+            step = run & ~hit & (tl[pc] < ul)
+            if not step.any():
+                break
+            pos = np.where(step, pos + 1, pos)
+            end = np.where(hit, pos, end)
         new_u = ids_u < 0
         nnew = int(new_u.sum())
-        base = len(self.t)
+        base = self.size
         ids_u[new_u] = base + np.arange(nnew)
-        rows = uniq_rows[new_u]
         if nnew:
-            self.keys_hi = np.concatenate([self.keys_hi, hi[rows]])
-            self.keys_lo = np.concatenate([self.keys_lo, lo[rows]])
-            self.quads = np.concatenate([self.quads, q[rows]])
-            self.p = np.concatenate([self.p, p[rows]])
-            self.t = np.concatenate([self.t, t[rows]])
-            self.degenerate = np.concatenate([self.degenerate, degenerate[rows]])
-            self.queued = np.concatenate([self.queued, np.zeros((nnew, 4), dtype=bool)])
-            self._order = np.lexsort((self.keys_lo, self.keys_hi))
-        else:
-            # degenerate flags may be learned later
-            pass
+            rows = uniq_rows[new_u]
+            self._grow(base + nnew)
+            sl = slice(base, base + nnew)
+            self._buf["quads"][sl] = q[rows]
+            self._buf["p"][sl] = p[rows]
+            self._buf["t"][sl] = t[rows]
+            self._buf["degenerate"][sl] = False
+            self._buf["queued"][sl] = False
+            self.size = base + nnew
+            ins = pos[new_u]  # ascending (the batch is sorted), insertion points in the old index
+            self._sh = np.insert(self._sh, ins, uh[new_u])
+            self._sl = np.insert(self._sl, ins, ul[new_u])
+            self._sid = np.insert(self._sid, ins, ids_u[new_u])
         ids = ids_u[grp[np.argsort(order)]]
         is_new = np.zeros(m, dtype=bool)
         is_new[uniq_rows[new_u]] = True
-        dg = np.zeros(len(self.t), dtype=bool)
-        np.logical_or.at(dg, ids, degenerate)
-        self.degenerate |= dg
+        dg = self.degenerate
+        np.logical_or.at(dg, ids[degenerate], True)
         return ids, is_new
 
 
@@ -585,6 +602,10 @@ def _triple_key(t3: np.ndarray, n: int) -> np.ndarray:
     return (t3[:, 0] * n + t3[:, 1]) * n + t3[:, 2]
 
 
+CHUNK_MIN = 2000
+CHUNK_K = 8
+
+
 def _trace_all(
     b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None,
     skip_hint=None,
@@ -672,6 +693,12 @@ def _trace_all(
         if len(vq) == 0:
             break
         rounds += 1
+        if len(vq) > CHUNK_MIN:
+            cls = ((vq * 2654435761) >> 7) % CHUNK_K
+            sel = cls == (rounds % CHUNK_K)
+            if not sel.any():
+                continue
+            vq, slot = vq[sel], slot[sel]
         table.queued[vq, slot] = True
         quads = table.quads[vq]
         keep = np.ones((len(vq), 4), dtype=bool)
@@ -836,7 +863,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         seconds=time.perf_counter() - t_start,
         device=b.device,
     )
-    d.stats = {"rounds": getattr(b, "rounds", 0)}
+    d.stats = {"rounds": getattr(b, "rounds", 0), **b.work}
     return d
 
 
