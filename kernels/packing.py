@@ -116,3 +116,26 @@ def nearest_ball_gap(
             bj = j
     gap[i] = best
     nearest[i] = bj
+
+
+@wp.kernel
+def mesh_closest(
+    mesh: wp.uint64,
+    points: wp.array(dtype=wp.vec3d),
+    max_dist: float,
+    closest: wp.array(dtype=wp.vec3d),
+    face: wp.array(dtype=int),
+):
+    """Closest surface point (unsigned query, no winding number) and its face (-1: none within
+    ``max_dist``)."""
+    i = wp.tid()
+    p = points[i]
+    pf = wp.vec3(float(p[0]), float(p[1]), float(p[2]))
+    q = wp.mesh_query_point_no_sign(mesh, pf, max_dist)
+    if q.result:
+        cp = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        closest[i] = wp.vec3d(wp.float64(cp[0]), wp.float64(cp[1]), wp.float64(cp[2]))
+        face[i] = q.face
+    else:
+        closest[i] = p
+        face[i] = -1

@@ -191,6 +191,8 @@ def test_mesh_different_radii_dense_valid_by_brute_force():
     assert (d >= res.radii * (1 - REL)).all()
     assert _no_overlap(res.centers, res.radii)
     assert res.radii.min() >= 1.5 * (1 - REL)
+    # the exact wall-tangent candidates: most balls touch the wall (to the float32 mesh margin)
+    assert ((d - res.radii) < 1e-3 * res.radii).mean() > 0.6
 
 
 def _icosphere(tmp_path, R):
@@ -231,6 +233,64 @@ def test_mesh_push_finds_the_largest_ball(tmp_path):
     assert 2.5 - facet - 0.15 <= r[0] <= 2.5 + 1e-9
     assert np.linalg.norm(Q[0]) - 5.0 >= r[0] * (1 - REL)
     assert (_point_triangle_distance(Q, tri) >= r * (1 - REL)).all()
+
+
+def _wall_tangent_case(cont, C, r, s, x0):
+    """Sphere tangent to the wall (starting from the face plane at surface point s) and the balls."""
+    gens_c = np.concatenate([s[None], C])
+    gens_r = np.concatenate([[0.0], r])
+    q, nin = cont.closest(s[None])
+    A, B, w = packing._generator_rows(np.array([[0, 1, 2, 3]]), gens_c, gens_r, 1, nin)
+    x, t, ok = packing._mesh_wall_tangent(cont, A, B, w, np.asarray(x0, dtype=float)[None])
+    assert ok[0] and t[0] > 0
+    return x[0], t[0]
+
+
+def test_mesh_wall_tangent_box_face_matches_the_plane_solution(tmp_path):
+    """In a box mesh the wall-tangent sphere of a floor scaffold point and three balls is the exact
+    sphere tangent to the plane z = 0 and the balls (independent check: the plane rows solved
+    directly, and brute-force distances to the 12 triangles)."""
+    import trimesh
+
+    f = tmp_path / "box.obj"
+    trimesh.creation.box(extents=[10, 10, 10]).apply_translation([5, 5, 5]).export(f)
+    cont = packing.MeshContainer(f)
+    C = np.array([[3.0, 3.0, 4.0], [6.0, 4.0, 3.5], [4.0, 7.0, 4.5]])
+    r = np.array([1.5, 1.2, 1.0])
+    x, t = _wall_tangent_case(cont, C, r, np.array([4.5, 4.5, 0.0]), [4.5, 4.5, 1.0])
+    rows = [packing._rows_ball(C[[k]], r[[k]]) for k in range(3)] + [packing._rows_plane([0, 0, 1.0, 0.0])]
+    A, B = packing._stack_rows(rows)
+    c, tt, ok = packing.tangent_spheres(A, B)
+    k = np.argmin(np.where(ok[0], np.linalg.norm(c[0] - x, axis=1), np.inf))
+    np.testing.assert_allclose(x, c[0, k], atol=1e-9)
+    np.testing.assert_allclose(t, tt[0, k], atol=1e-9)
+    tri = np.asarray(cont.mesh.vertices)[np.asarray(cont.mesh.faces)]
+    assert abs(_point_triangle_distance(x[None], tri)[0] - t) < 1e-9
+    np.testing.assert_allclose(np.linalg.norm(C - x, axis=1), r + t, rtol=1e-10)
+
+
+def test_mesh_wall_tangent_on_a_curved_mesh_touches_the_surface(tmp_path):
+    """On a faceted sphere (radius 10) the start plane (the scaffold point's face) is only near the
+    wall where the sphere touches it; after the tangent-plane moves the sphere touches the mesh
+    (brute-force distance to the triangles = its radius) and the three balls exactly."""
+    cont = _icosphere(tmp_path, 10.0)
+    tri = np.asarray(cont.mesh.vertices)[np.asarray(cont.mesh.faces)]
+    C = np.array([[2.0, 0.0, 0.0], [-1.0, 2.5, 0.5], [-1.0, -2.0, 2.0]])
+    r = np.array([3.0, 2.0, 2.5])
+    d = np.array([0.3, 0.2, -0.9])
+    s = 10.0 * d / np.linalg.norm(d)
+    s = cont.closest(s[None])[0][0]  # a point on the faceted surface
+    x, t = _wall_tangent_case(cont, C, r, s, s * 0.8)
+    np.testing.assert_allclose(np.linalg.norm(C - x, axis=1), r + t, rtol=1e-9)
+    dist = _point_triangle_distance(x[None], tri)[0]
+    assert _winding_inside(x[None], tri)[0]
+    assert abs(dist - t) < 1e-5 * 10.0
+    # the start (the face plane of s, not moved) is off the surface: the moves matter
+    q, nin = cont.closest(s[None])
+    gc, gr = np.concatenate([s[None], C]), np.concatenate([[0.0], r])
+    A, B, w = packing._generator_rows(np.array([[0, 1, 2, 3]]), gc, gr, 1, nin)
+    x0, t0, _ = packing._mesh_wall_tangent(cont, A, B, w, (s * 0.8)[None], iters=0)
+    assert abs(_point_triangle_distance(x0, tri)[0] - t0[0]) > 100 * abs(dist - t)
 
 
 # -- analytic cases ---------------------------------------------------------------------------

@@ -25,11 +25,19 @@ Algorithms (``algorithm=``):
   sphere tangent to a plane and the three balls of a Voronoi edge, two planes and the two balls of a
   face, three planes and a ball (linear in (x, y, z, t, |x|^2 - t^2), one quadratic), and to the
   cylinder wall and three objects (thesis eq. 3.3-3.11 in another form: a root of the residual
-  ``R - t - rho(x(t))`` in t, bracketed and bisected to round-off). Mesh walls: Voronoi vertices of
-  surface scaffolding and balls, pushed away from the closest mesh point (``wp.Mesh`` queries,
-  ProtoSphere-like) until the ball fits best.
+  ``R - t - rho(x(t))`` in t, bracketed and bisected to round-off). Mesh walls: spheres tangent to
+  the wall and to the balls of a Voronoi vertex or edge of scaffolding + balls. Each scaffold
+  generator (a surface point) is replaced by the plane of its face, then moved to the tangent plane
+  at the closest mesh point to the sphere's contact (``wp.Mesh`` queries), and the four rows are
+  solved exactly after each move (``_mesh_wall_tangent``): vertices give spheres tangent to the wall
+  and up to three balls, edges with a scaffold point the radius-rmin spheres tangent to the wall and
+  one or two balls. Where the contact stays inside a face the sphere touches the mesh exactly
+  (float32 mesh queries: to ~1e-6 of the size, inside the validity margin). ``mesh_push=True`` adds
+  the older ProtoSphere-like push (no gain in coverage, 1.3-1.7x the time).
   Batched: per iteration all candidates are fitted, and a maximal set of non-conflicting ones within
   ``batch_ratio`` of the largest is accepted at once; the diagram is updated once per iteration.
+  Candidates stay in a pool until something takes their room; the wall does not move, so each
+  candidate's wall clearance is queried once and only its gap to the balls is refitted.
 
 Mesh scaffolding: zero-radius generators on the surface, half area-uniform and half drawn with
 weight 1/thickness^2 (thickness along the inward normal by ``wp.mesh_query_ray``), so thin parts
@@ -178,6 +186,8 @@ class MeshContainer(_Container):
         self._points = wp.array(v.astype(np.float32), dtype=wp.vec3, device="cpu")
         self._faces = wp.array(np.asarray(self.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device="cpu")
         self.wp_mesh = wp.Mesh(points=self._points, indices=self._faces, support_winding_number=True)
+        # outward unit normals (load_mesh orients the mesh outward)
+        self.face_normals = np.asarray(self.mesh.face_normals, dtype=np.float64)
         self.margin = 4e-6 * self.size  # float32 mesh queries
         self.inradius = None
 
@@ -202,8 +212,29 @@ class MeshContainer(_Container):
     def clearance(self, p):
         return self.query(p)[0]
 
-    def scaffold(self, n: int, rng) -> np.ndarray:
-        """Surface generators: n/2 area-uniform, n/2 weighted by 1/thickness^2 (thin parts denser)."""
+    def closest(self, p):
+        """Closest surface point (unsigned query) and the inward unit normal of its face, (n, 3) each;
+        points with no surface point within twice the size keep their position and a zero normal."""
+        p = np.ascontiguousarray(np.atleast_2d(p), dtype=np.float64)
+        n = len(p)
+        q = wp.zeros(n, dtype=wp.vec3d, device="cpu")
+        f = wp.zeros(n, dtype=int, device="cpu")
+        if n:
+            wp.launch(
+                KP.mesh_closest,
+                n,
+                inputs=[self.wp_mesh.id, wp.array(p, dtype=wp.vec3d, device="cpu"), float(2 * self.size)],
+                outputs=[q, f],
+                device="cpu",
+            )
+        f = f.numpy()
+        nin = np.where((f >= 0)[:, None], -self.face_normals[np.maximum(f, 0)], 0.0)
+        return q.numpy(), nin
+
+    def scaffold(self, n: int, rng) -> tuple[np.ndarray, np.ndarray]:
+        """Surface generators: n/2 area-uniform, n/2 weighted by 1/thickness^2 (thin parts denser).
+
+        Returns (points (k, 3), inward unit normals of their faces (k, 3))."""
         import trimesh
 
         m = 4 * n
@@ -227,7 +258,8 @@ class MeshContainer(_Container):
         k = n // 2
         a = rng.choice(m, size=k, replace=False)
         b = rng.choice(m, size=n - k, replace=False, p=w / w.sum())
-        return np.asarray(pts, dtype=np.float64)[np.unique(np.concatenate([a, b]))]
+        sel = np.unique(np.concatenate([a, b]))
+        return np.asarray(pts, dtype=np.float64)[sel], -np.asarray(nrm, dtype=np.float64)[sel]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -778,7 +810,120 @@ def _wall_candidates_linear(container, d, new_mask, rmin):
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, batch_ratio, scaffold_n):
+def _generator_rows(G, gens_c, gens_r, m, scaffold_nin):
+    """Tangency rows for generator index sets ``G`` (N, k): a packed ball gives its ball row, a
+    scaffold point (index < m, on the surface) the plane of its mesh face (inward normal), so that
+    a sphere through the scaffold point becomes one tangent to the wall there.
+
+    Returns (A (N, k, 5), B (N, k), wall (N, k) bool)."""
+    c = gens_c[G]
+    r = gens_r[G]
+    A = np.empty(G.shape + (5,))
+    A[..., :3] = -2.0 * c
+    A[..., 3] = -2.0 * r
+    A[..., 4] = 1.0
+    B = r * r - (c * c).sum(-1)
+    wall = G < m
+    if wall.any():
+        nin = scaffold_nin[G[wall]]
+        A[wall] = np.concatenate([nin, -np.ones((len(nin), 1)), np.zeros((len(nin), 1))], axis=1)
+        B[wall] = (nin * c[wall]).sum(-1)
+    return A, B, wall
+
+
+def _nearest_root(cen, t, ok, x):
+    """Of the two roots per row, the one nearest ``x`` (N, 3); returns (centres, t, found)."""
+    dist = np.where(ok, np.linalg.norm(cen - x[:, None, :], axis=2), np.inf)
+    k = np.argmin(dist, axis=1)
+    i = np.arange(len(x))
+    return cen[i, k], t[i, k], np.isfinite(dist[i, k])
+
+
+def _mesh_wall_tangent(container, A, B, wall, x0, iters=5):
+    """Exact spheres tangent to the mesh wall and to the other rows (balls, a fixed radius).
+
+    Each wall row is a plane; it starts as the plane of a scaffold point's face and is moved to the
+    plane of the face at the closest surface point to the centre x (one wall row) or to the sphere's
+    contact point on that plane, ``x - t n`` (several wall rows), ``iters`` times; after each move the
+    four rows are solved exactly (``tangent_spheres``, the root nearest the previous centre). Where the contact stays on a face
+    the result touches that face: tangent to the wall and to the balls of the other rows. Validity
+    (inside, no overlap) is not assumed -- callers fit the ball at the returned centre.
+
+    Args:
+        A, B, wall: rows (N, 4, 5), right-hand sides (N, 4), which rows are wall planes (N, 4).
+        x0: (N, 3) start (the root nearest it is taken first).
+
+    Returns:
+        (centres (N, 3), t (N,), found (N,) bool).
+    """
+    A = A.copy()
+    B = B.copy()
+    c, t, ok = tangent_spheres(A, B)
+    x, tt, found = _nearest_root(c, t, ok, x0)
+    wi, wj = np.nonzero(wall & found[:, None])
+    single = (wall.sum(axis=1) == 1)[wi]
+    for _ in range(iters):
+        if len(wi) == 0:
+            break
+        n = A[wi, wj, :3]
+        # one wall row: the closest point to the centre is the contact of a touching sphere;
+        # several: each row follows its own contact (the closest point to x - t n)
+        y = x[wi] - np.where(single, 0.0, tt[wi])[:, None] * n
+        q, nin = container.closest(y)
+        good = (nin != 0).any(axis=1)
+        A[wi[good], wj[good], :3] = nin[good]
+        B[wi[good], wj[good]] = (nin[good] * q[good]).sum(1)
+        rows = np.unique(wi)
+        c, t, ok = tangent_spheres(A[rows], B[rows])
+        x2, t2, f2 = _nearest_root(c, t, ok, x[rows])
+        x[rows[f2]] = x2[f2]
+        tt[rows[f2]] = t2[f2]
+        found[rows[~f2]] = False
+        keep = found[wi]
+        wi, wj, single = wi[keep], wj[keep], single[keep]
+    return x, tt, found
+
+
+def _mesh_candidates(container, d, new_mask, m, scaffold_nin, rmin, rcap):
+    """Wall-tangent candidates in a mesh: every Voronoi vertex with a scaffold generator, with the
+    scaffold points replaced by wall planes (tangent to the wall and the vertex's balls), and every
+    edge with a scaffold generator at the fixed radius rmin (both roots); see ``_mesh_wall_tangent``."""
+    out = []
+    gens_c, gens_r = d.centers, d.radii
+    if len(d.vertex_radii):
+        vb = d.vertex_balls
+        sel = new_mask[vb].any(1) & (vb < m).any(1) & (d.vertex_radii >= rmin)
+        if sel.any():
+            A, B, w = _generator_rows(vb[sel], gens_c, gens_r, m, scaffold_nin)
+            x, t, f = _mesh_wall_tangent(container, A, B, w, d.vertex_centers[sel])
+            out.append(x[f & (t >= rmin * (1 - 1e-9))])
+    if len(d.edge_balls):
+        eb = d.edge_balls
+        sel = new_mask[eb].any(1) & (eb < m).any(1) & (eb >= m).any(1)
+        if sel.any():
+            A3, B3, w3 = _generator_rows(eb[sel], gens_c, gens_r, m, scaffold_nin)
+            Af, Bf = _rows_fix(rmin, len(A3))
+            A = np.concatenate([A3, Af[:, None]], axis=1)
+            B = np.concatenate([B3, Bf[:, None]], axis=1)
+            w = np.concatenate([w3, np.zeros((len(w3), 1), dtype=bool)], axis=1)
+            c, t, ok = tangent_spheres(A, B)
+            for k in range(2):  # start from each root
+                if ok[:, k].any():
+                    s = ok[:, k]
+                    x, _, f = _mesh_wall_tangent(container, A[s], B[s], w[s], c[s, k])
+                    out.append(x[f])
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def _lap(phase, name, t0):
+    t = time.perf_counter()
+    phase[name] = phase.get(name, 0.0) + t - t0
+    return t
+
+
+def _pack_batched(
+    container, rmin, rmax, algorithm, rng, progress, max_balls, batch_ratio, scaffold_n, mesh_push=False
+):
     equal = rmin == rmax
     size = container.size
     tol = _TOL * size
@@ -786,8 +931,9 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
     rcap = rmax if math.isfinite(rmax) else size
     if container.inradius is not None:
         rcap = min(rcap, container.inradius)
+    scaffold_nin = None
     if is_mesh:
-        scaffold = container.scaffold(scaffold_n, rng)
+        scaffold, scaffold_nin = container.scaffold(scaffold_n, rng)
     elif algorithm == "dense":
         scaffold = np.zeros((0, 3))
     else:
@@ -811,13 +957,17 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
     rows = []
     diag_mode = "build"
     pool = np.zeros((0, 3))
+    pool_clr = np.zeros(0)
+    phase = {}
     while len(balls_r) < max_balls:
         gens_c = np.concatenate([scaffold, balls_c])
         gens_r = np.concatenate([np.zeros(m), balls_r])
         cur = {"found": 0, "outside": 0, "tested": 0, "accepted": 0}
+        tp = time.perf_counter()
         if len(gens_r) >= 1:
             d, mode_now = _diagram(d, gens_c, gens_r, n_old)
             diag_mode = mode_now if diag_mode != "insert+rebuild" else diag_mode
+        tp = _lap(phase, "diagram", tp)
         new_mask = np.zeros(len(gens_r), dtype=bool)
         new_mask[n_old:] = True
         # candidates from the diagram: vertices involving new generators
@@ -837,30 +987,41 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
             w = _wall_candidates_linear(container, d, new_mask, rmin)
             cand.append(w)
             cur["found"] += len(w)
-        P = np.concatenate([pool] + [c.reshape(-1, 3) for c in cand])
+        if algorithm == "dense" and is_mesh:
+            w = _mesh_candidates(container, d, new_mask, m, scaffold_nin, rmin, rcap)
+            cand.append(w)
+            cur["found"] += len(w)
+        Pn = np.concatenate([c.reshape(-1, 3) for c in cand])
+        tp = _lap(phase, "candidates", tp)
         n_old = len(gens_r)
-        if len(P) == 0:
+        if len(Pn) == 0 and len(pool) == 0:
             break
-        P = np.unique(np.round(P, 12), axis=0) if len(P) < 2_000_000 else P
+        Pn = np.unique(np.round(Pn, 12), axis=0) if len(Pn) < 2_000_000 else Pn
         index = _BallIndex(balls_c, balls_r)
+        # the wall does not move: a candidate's clearance is queried once, when it is found
         if is_mesh:
-            clr, away = container.query(P)
+            clr_n, away = container.query(Pn)
         else:
-            clr = container.clearance(P)
-        outside = clr <= 0
+            clr_n = container.clearance(Pn)
+        outside = clr_n <= 0
         cur["outside"] += int(outside.sum())
-        P, clr = P[~outside], clr[~outside]
-        if is_mesh:
+        Pn, clr_n = Pn[~outside], clr_n[~outside]
+        if is_mesh and algorithm == "dense" and mesh_push and len(Pn):
             away = away[~outside]
+            rho_n = np.minimum(np.minimum(index.gap(Pn, rcap), clr_n), rcap) - tol
+            Pn, _, clr_n = _mesh_push(
+                container, index, balls_c, Pn, rho_n, clr_n, away, rcap, tol, return_clearance=True
+            )
+        P = np.concatenate([pool, Pn])
+        clr = np.concatenate([pool_clr, clr_n])
         gap = index.gap(P, rcap)
         rho = np.minimum(np.minimum(gap, clr), rcap) - tol
-        if is_mesh and algorithm == "dense" and len(P):
-            P, rho = _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol)
         keep = rho >= rmin * (1 - 1e-12) - tol
         if equal:
             keep = rho >= rmin - tol
         P, rho = P[keep], rho[keep]
-        pool = P  # candidates stay candidates until something takes their room
+        pool, pool_clr = P, clr[keep]  # candidates stay candidates until something takes their room
+        tp = _lap(phase, "fit", tp)
         cur["tested"] = len(P)
         if len(P) == 0:
             rows.append(cur)
@@ -888,11 +1049,13 @@ def _pack_batched(container, rmin, rmax, algorithm, rng, progress, max_balls, ba
             break
         balls_c = np.concatenate([balls_c, np.asarray(acc_c)])
         balls_r = np.concatenate([balls_r, np.asarray(acc_r)])
+        _lap(phase, "accept", tp)
         progress(f"iteration {len(rows)}: {len(balls_r)} balls (+{len(acc_r)}), {len(P)} candidates")
-    return balls_c, balls_r, scaffold, rows, diag_mode
+    return balls_c, balls_r, scaffold, rows, diag_mode, phase
 
 
-def _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol, steps=12, alpha=0.5, decay=0.75):
+def _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol, steps=12, alpha=0.5, decay=0.75,
+               return_clearance=False):
     """Local search for the largest ball around each candidate (ProtoSphere-like): move the centre
     away from its nearest obstacle -- the mesh wall (closest point by ``wp.Mesh``) or the nearest
     packed ball -- by ``alpha * fit`` with ``alpha`` shrinking by ``decay`` per step; keep the best
@@ -901,7 +1064,7 @@ def _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol, steps=12
 
     Returns (centres, fits) with fits = min(gap, clearance, rcap) - tol at the returned centres
     (never smaller than the input ``rho``)."""
-    best_p, best_r = P.copy(), rho.copy()
+    best_p, best_r, best_c = P.copy(), rho.copy(), clr.copy()
     cur = P.copy()
     gap, near = index.nearest(cur, rcap)
     a = alpha
@@ -923,7 +1086,10 @@ def _mesh_push(container, index, balls_c, P, rho, clr, away, rcap, tol, steps=12
         better = r2 > best_r
         best_p[better] = cur[better]
         best_r[better] = r2[better]
+        best_c[better] = clr[better]
         a *= decay
+    if return_clearance:
+        return best_p, best_r, best_c
     return best_p, best_r
 
 
@@ -969,9 +1135,10 @@ def pack(
     seed: int = 0,
     max_balls: int = 10_000_000,
     batch_ratio: float = 0.7,
-    scaffold_points: int = 3000,
+    scaffold_points: int = 1500,
     quiet: bool = True,
     histogram_bins: int = 20,
+    mesh_push: bool = False,
 ) -> PackResult:
     """Pack balls into ``container``.
 
@@ -982,7 +1149,11 @@ def pack(
         seed: random seed (mesh scaffolding); the box and cylinder packings are deterministic.
         max_balls: stop after this many balls.
         batch_ratio: in batched iterations, accept candidates with radius >= ratio * the largest.
-        scaffold_points: number of surface generators for a mesh.
+        scaffold_points: number of surface generators for a mesh (1500: the bunny at diagonal 100
+            with rmin 0.9 covers 0.786 with 1500, 0.785 with 3000 or 800; time ~ proportional).
+        mesh_push: dense, mesh: also push each new candidate away from its nearest obstacle
+            (``_mesh_push``, ProtoSphere-like). Off by default: the exact wall-tangent candidates
+            give the same coverage (bunny 0.785 vs 0.783) in 0.8x the time.
         quiet: no progress line on stderr.
 
     Returns:
@@ -1005,9 +1176,11 @@ def pack(
         C, rows = _pack_lowest(container, rmin, progress, max_balls)
         Rr = np.full(len(C), rmin)
         scaffold = np.zeros((0, 3))
+        phase = {}
     else:
-        C, Rr, scaffold, rows, mode = _pack_batched(
-            container, rmin, rmax, algorithm, rng, progress, max_balls, batch_ratio, scaffold_points
+        C, Rr, scaffold, rows, mode, phase = _pack_batched(
+            container, rmin, rmax, algorithm, rng, progress, max_balls, batch_ratio, scaffold_points,
+            mesh_push,
         )
     progress.done()
     secs = time.perf_counter() - t0
@@ -1029,6 +1202,7 @@ def pack(
         "seconds": secs,
         "scaffold_count": int(len(scaffold)),
         "diagram_updates": mode,
+        "phase_seconds": {k: round(v, 3) for k, v in phase.items()},
         "radius_histogram": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
         "iterations": rows,
     }
