@@ -996,8 +996,9 @@ def slide_face(
 ) -> wp.vec4d:
     """Slide the empty sphere tangent to i and j from p0 along the face, in the plane through
     c_i, c_j and direction w, to the first third ball. Returns (c, t, mu-unused, y) with c = -1
-    when no third ball is met within the search radius ``r_cap`` (the seed then tries another
-    direction; only a certified first contact is ever returned)."""
+    when no third ball is met within the search radius ``r_cap``, or when certifying the first
+    one would need a search beyond ``r_cap`` (a big sphere; the seed then tries another
+    direction, the last passes uncapped; only a certified first contact is ever returned)."""
     A = centers[i]
     B = centers[j]
     ra = radii[i]
@@ -1057,6 +1058,8 @@ def slide_face(
             need = ra + rmax + two * wp.max(bt, t0)
             if need <= R * (one + wp.float64(1.0e-12)) or R >= r_all:
                 return wp.vec4d(wp.float64(bc), bt, wp.float64(0.0), best)
+            if need > r_cap:
+                break  # the first contact is a big sphere: leave it to the uncapped pass
             R = wp.min(wp.max(need * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
         else:
             if R >= r_cap:
@@ -1098,17 +1101,17 @@ def seed_edges(
         ax = wp.vec3d(wp.float64(0.0), wp.float64(1.0), wp.float64(0.0))
     w1 = wp.normalize(wp.cross(u, ax))
     w2 = wp.cross(u, w1)
-    for k in range(4):
+    for k in range(8):
         w = w1
-        if k == 1:
+        if k % 4 == 1:
             w = -w1
-        elif k == 2:
+        elif k % 4 == 2:
             w = w2
-        elif k == 3:
+        elif k % 4 == 3:
             w = -w2
-        # a seed may come from any direction: look near first, everywhere only in the last one
+        # a seed may come from any direction: look near in all four first, then everywhere
         r_cap = r_all
-        if k < 3:
+        if k < 4:
             r_cap = wp.min(r_all, wp.float64(4.0) * (radii[i] + rmax + wp.max(t0, wp.float64(0.0))) + wp.float64(4.0) * g.h)
         r = slide_face(g, centers, radii, active, rmax, r_all, i, j, p0, t0, w, r_cap)
         c = int(r[0])
