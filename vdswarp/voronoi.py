@@ -242,18 +242,27 @@ def _unique_sorted(key: np.ndarray) -> np.ndarray:
 
 
 def _pairs_to_csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric CSR (offsets (n+1,), sorted neighbour indices) of the unordered pairs (m, 2)."""
     if len(pairs) == 0:
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     a = pairs[:, 0].astype(np.int64)
     b = pairs[:, 1].astype(np.int64)
-    m = a != b
-    a, b = a[m], b[m]
-    key = _unique_sorted(np.concatenate([a * n + b, b * n + a]))
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    m = lo != hi
+    key = _unique_sorted(lo[m] * n + hi[m])
     i = key // n
     j = key - i * n
+    return _csr_from_keys(n, np.concatenate([key, j * n + i]))
+
+
+def _csr_from_keys(n: int, key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR of distinct directed pairs given as keys i*n + j (any order)."""
+    key = np.sort(key)
+    i = key // n
     off = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(i, minlength=n), out=off[1:])
-    return off, j
+    return off, key - i * n
 
 
 class _VertexTable:
@@ -545,8 +554,8 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     if len(ce):
         ce = ce[np.lexsort((ce[:, 2], ce[:, 1], ce[:, 0]))]
     # neighbours
-    i = np.repeat(np.arange(n), np.diff(d.neighbor_offsets))
-    noff, nidx = _pairs_to_csr(n, np.column_stack([perm[i], perm[d.neighbor_indices]]))
+    i = np.repeat(perm, np.diff(d.neighbor_offsets))
+    noff, nidx = _csr_from_keys(n, i * n + perm[d.neighbor_indices])
     hb = np.empty(n, dtype=np.int64)
     hb[perm] = np.where(d.hidden_by >= 0, perm[np.maximum(d.hidden_by, 0)], -1)
     out = Diagram(
@@ -839,7 +848,8 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
             for c2 in range(a + 1, int(cnt.max())):
                 m = cnt > c2
                 pairs.append(np.column_stack([gb_s[goff[:-1][m] + a], gb_s[goff[:-1][m] + c2]]))
-    for arr in (edge_balls, closed_edges):
+    # an edge with a vertex adds no pair its vertex lacks: only vertex-less edges count
+    for arr in (edge_balls[(edge_vertices < 0).all(axis=1)], closed_edges):
         if len(arr):
             pairs += [arr[:, [0, 1]], arr[:, [0, 2]], arr[:, [1, 2]]]
     allp = np.concatenate(pairs).astype(np.int64) if pairs else np.zeros((0, 2), dtype=np.int64)
