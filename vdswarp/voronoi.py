@@ -519,6 +519,18 @@ def _spatial_order(c: np.ndarray) -> np.ndarray:
     return np.lexsort((ijk[:, 0], ijk[:, 1], ijk[:, 2]))
 
 
+def _vertex_order(vb: np.ndarray, vt: np.ndarray, n: int) -> np.ndarray:
+    """Order of vertices by quadruple, then radius (packed keys: fewer sort passes than 5 keys)."""
+    n = max(n, 1)
+    return np.lexsort((vt, vb[:, 2] * n + vb[:, 3], vb[:, 0] * n + vb[:, 1]))
+
+
+def _edge_order(eb: np.ndarray, v0: np.ndarray, v1: np.ndarray, n: int, V: int) -> np.ndarray:
+    """Order of edges by triple, then end vertices (v0, v1 >= -1)."""
+    n = max(n, 1)
+    return np.lexsort((v1, eb[:, 2] * (V + 2) + (v0 + 1), eb[:, 0] * n + eb[:, 1]))
+
+
 def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Diagram:
     """Map a diagram built on ``c[perm]`` back to the original ball indices."""
     if (perm == np.arange(len(perm))).all():
@@ -529,11 +541,11 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     deg = d.vertex_degree
     gv = np.repeat(np.arange(V), deg)
     gb = perm[d.vertex_gen_indices]
-    o = np.lexsort((gb, gv))
+    o = np.argsort(gv * n + gb)
     gb = gb[o]
     goff = d.vertex_gen_offsets
     vb = gb[goff[:-1, None] + np.arange(4)[None, :]] if V else np.zeros((0, 4), dtype=np.int64)
-    order = np.lexsort((d.vertex_radii, vb[:, 3], vb[:, 2], vb[:, 1], vb[:, 0])) if V else np.zeros(0, np.int64)
+    order = _vertex_order(vb, d.vertex_radii, n)
     newid = np.empty(V, dtype=np.int64)
     newid[order] = np.arange(V)
     deg_n = deg[order]
@@ -549,7 +561,7 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     inv = (oe[:, 0] > oe[:, 1]).astype(int) + (oe[:, 0] > oe[:, 2]) + (oe[:, 1] > oe[:, 2])
     dirs = np.where(inv % 2 == 1, -d.edge_dirs, d.edge_dirs)
     ev = np.where(d.edge_vertices >= 0, newid[np.maximum(d.edge_vertices, 0)], -1)
-    eo = np.lexsort((ev[:, 1], ev[:, 0], ebs[:, 2], ebs[:, 1], ebs[:, 0])) if len(ebs) else np.zeros(0, np.int64)
+    eo = _edge_order(ebs, ev[:, 0], ev[:, 1], n, V)
     ce = np.sort(perm[d.closed_edges], axis=1)
     if len(ce):
         ce = ce[np.lexsort((ce[:, 2], ce[:, 1], ce[:, 0]))]
@@ -790,13 +802,13 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
     vp = table.p[reps]
     vt = table.t[reps]
     # vertex order: by quadruple then radius (Voronota's layout)
-    order = np.lexsort((vt, vb[:, 3], vb[:, 2], vb[:, 1], vb[:, 0])) if V else np.zeros(0, dtype=np.int64)
+    order = _vertex_order(vb, vt, n)
     newid = np.empty(V, dtype=np.int64)
     newid[order] = np.arange(V)
     vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
     # regroup generator CSR in the new order
     gvn = newid[gv_u]
-    o2 = np.lexsort((gb_u, gvn))
+    o2 = np.argsort(gvn * max(n, 1) + gb_u)
     gb_s = gb_u[o2]
     goff = np.zeros(V + 1, dtype=np.int64)
     np.cumsum(deg, out=goff[1:])
@@ -817,7 +829,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         dr = np.where(sw, -dr, dr)
         ek = np.column_stack([tri, lo, hi, dr])[nondeg]
         if len(ek):
-            o = np.lexsort((ek[:, 4], ek[:, 3], ek[:, 2], ek[:, 1], ek[:, 0]))
+            o = _edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)
             ek = ek[o]
             first = np.ones(len(ek), dtype=bool)
             first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
