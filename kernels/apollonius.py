@@ -595,6 +595,30 @@ def box_max_dot(lo: wp.vec3d, hi: wp.vec3d, n: wp.vec3d) -> wp.float64:
 
 
 @wp.func
+def descent_cap(
+    tri: Trisector, s0: wp.float64, dir: wp.float64, D_lo: wp.float64, t_lo: wp.float64, D: wp.float64,
+    big_r: wp.float64,
+) -> wp.float64:
+    """Limit the next segment end D of an open arc descending from a big sphere: it ends at the
+    bottom of the branch (mu = 0) or where the radius has halved, whichever comes first, so the
+    pieces of every segment stay monotone and thin."""
+    zero = wp.float64(0.0)
+    bottom = -dir * s0
+    if tri.kind != TRI_OPEN or bottom <= D_lo * (wp.float64(1.0) + wp.float64(1.0e-9)):
+        return D
+    Dc = wp.min(D, bottom)
+    if t_lo > big_r:
+        th = wp.float64(0.5) * t_lo
+        gh = (tri.alpha * th + wp.float64(2.0) * tri.beta) * th + tri.gamma
+        if gh > zero and tri.alpha * th + tri.beta > zero:
+            # the point of radius th on the descending side: dir * s < 0 there
+            dh = dir * (-dir * wp.sqrt(gh) - s0)
+            if dh > D_lo * (wp.float64(1.0) + wp.float64(1.0e-9)):
+                Dc = wp.min(Dc, dh)
+    return Dc
+
+
+@wp.func
 def trace_edge(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
@@ -651,8 +675,8 @@ def trace_edge(
     if tri.kind == TRI_ELLIPSE:
         D = wp.min(full, D / wp.max(tri.at, tri.mu_ax))
     big_r = wp.float64(4.0) * (r_guess + rmax)
-    if tri.kind == TRI_OPEN and t0 > big_r and -dir * s0 > zero and D > -dir * s0:
-        D = -dir * s0  # a big sphere descends to the bottom of its branch first (see below)
+    if t0 > big_r:
+        D = descent_cap(tri, s0, dir, zero, t0, D, big_r)  # a big sphere descending: see below
     t_tail = wp.float64(2.0) * r_all
     tail = bool(False)
     # the search covers the arc in segments [D_lo, D]: the part before D_lo is certified, and the
@@ -858,19 +882,22 @@ def trace_edge(
         D_lo = D
         t_lo = t_end
         mu_lo = mu_end
-        bottom = -dir * s0  # where a descending open arc reaches the bottom of its branch
         if best_e >= 0:
-            D = best * (one + wp.float64(1.0e-12))
-            if tri.kind == TRI_OPEN and bottom > D_lo * (one + wp.float64(1.0e-9)) and D > bottom:
-                D = bottom  # segments never cross the bottom: their pieces stay monotone, hulls thin
+            # towards a root known beyond D, but at most doubling the certified length: a far
+            # root of one ball must not make one huge segment (fat pieces) when a nearer root of
+            # a ball not yet searched is likely
+            D_grow = D * two + r_guess
+            if tri.kind == TRI_ELLIPSE:
+                D_grow = wp.min(full, D * two)
+            D = wp.min(best * (one + wp.float64(1.0e-12)), D_grow)
+            # segments never cross the bottom of a branch: their pieces stay monotone, hulls thin
+            D = descent_cap(tri, s0, dir, D_lo, t_lo, D, big_r)
         elif tri.kind == TRI_ELLIPSE:
             if D >= full:
                 return res  # a full turn met nothing: closed edge
             D = wp.min(full, D * two)
         else:
-            D = D * two + r_guess
-            if bottom > D_lo * (one + wp.float64(1.0e-9)) and D > bottom:
-                D = bottom
+            D = descent_cap(tri, s0, dir, D_lo, t_lo, D * two + r_guess, big_r)
             if trisector_t_at(tri, s0 + dir * D) > t_far and dir * trisector_mu_at(tri, s0 + dir * D) > zero:
                 return res  # the arc reaches the far radius: an unbounded edge
             if trisector_t_at(tri, s0 + dir * D) > t_tail and dir * trisector_mu_at(tri, s0 + dir * D) > zero and tri.alpha > wp.float64(1.0e-6):
