@@ -5,7 +5,8 @@ rmin 2 and 3 (Tables 7.1 V / 7.2 VE; rmax unbounded here, the thesis does not st
 diameter 20-90 with height = diameter (the thesis's heights are not all stated; Tables 7.4-7.6); the
 bunny and kitten scaled to a bounding-box diagonal of 100 with rmin 0.9, rmax 50 (Figs. 7.15-7.17).
 
-Run: ``python benchmarks/bench_packing.py [--quick] [--only cube-eq,cyl-eq,...] [--timeout S]``.
+Run: ``python benchmarks/bench_packing.py [--quick] [--only cube-eq,cyl-eq,...] [--match LABEL,...]
+[--timeout S]`` (``--match`` runs only the rows with these exact labels).
 Each case runs in a child process with a wall-clock limit (default 120 s) so one slow case does
 not block the table; a case over the limit prints ``timeout``.
 """
@@ -86,16 +87,20 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", default="")
+    ap.add_argument("--match", default="", help="comma-separated labels to run, e.g. 'cylinder D=H=70 rmin=1'")
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--json", help="write the rows here")
     a = ap.parse_args(argv)
     only = set(filter(None, a.only.split(",")))
+    match = set(filter(None, (m.strip() for m in a.match.split(","))))
     rows = []
     print("| set-up | thesis table | thesis count | thesis s | count | volume fraction | s |")
     print("|---|---|---:|---:|---:|---:|---:|")
     ctx = mp.get_context("spawn")
     for group, label, spec, kw, ref, table in cases(a.quick):
         if only and group not in only:
+            continue
+        if match and label not in match:
             continue
         q = ctx.Queue()
         p = ctx.Process(target=_run, args=(spec, kw, q))
