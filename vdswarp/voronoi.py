@@ -126,7 +126,7 @@ class Diagram:
         edge_balls: generator triples of the edges, ascending per row, shape (E, 3).
         edge_vertices: end vertices of each edge, shape (E, 2); -1 marks an unbounded end. An edge
             whose both ends are -1 is an infinite edge with no vertex; a closed loop through one
-            vertex has both ends equal.
+            vertex has both ends equal; with two vertices the lower index comes first.
         edge_dirs: +1/-1: the edge runs from ``edge_vertices[:, 0]`` in this direction of the
             trisector parameter of ``edge_balls`` (mu, or the ellipse angle), shape (E,).
         closed_edges: triples whose whole trisector ellipse is an edge with no vertex, (C, 3).
@@ -241,16 +241,19 @@ def _unique_sorted(key: np.ndarray) -> np.ndarray:
     return key[keep]
 
 
-def _pairs_to_csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Symmetric CSR (offsets (n+1,), sorted neighbour indices) of the unordered pairs (m, 2)."""
-    if len(pairs) == 0:
+def _pairs_to_csr(n: int, pairs: list) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric CSR (offsets (n+1,), sorted neighbour indices) of unordered pairs: a list of
+    (a, b) index-array tuples."""
+    keys = []
+    for a, b in pairs:
+        a = np.asarray(a, dtype=np.int64)
+        b = np.asarray(b, dtype=np.int64)
+        lo = np.minimum(a, b)
+        hi = np.maximum(a, b)
+        keys.append((lo * n + hi)[lo != hi])
+    if not keys or sum(len(k) for k in keys) == 0:
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    a = pairs[:, 0].astype(np.int64)
-    b = pairs[:, 1].astype(np.int64)
-    lo = np.minimum(a, b)
-    hi = np.maximum(a, b)
-    m = lo != hi
-    key = _unique_sorted(lo[m] * n + hi[m])
+    key = _unique_sorted(np.concatenate(keys))
     i = key // n
     j = key - i * n
     return _csr_from_keys(n, np.concatenate([key, j * n + i]))
@@ -501,8 +504,10 @@ def build(centers, radii, *, device: str | None = "cpu") -> Diagram:
     perm = _spatial_order(c)
     b = _Builder(c[perm], r[perm], device)
     seed_pairs, triples, p, t = b.seeds()
-    d = _trace_all(b, seed_pairs, triples, p, t, None, t_start)
-    d = _unpermute(d, perm, c, r)
+    identity = bool((perm == np.arange(n)).all())
+    d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
+    if not identity:
+        d = _unpermute(d, perm, c, r)
     d.seconds = time.perf_counter() - t_start
     return d
 
@@ -561,7 +566,16 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     inv = (oe[:, 0] > oe[:, 1]).astype(int) + (oe[:, 0] > oe[:, 2]) + (oe[:, 1] > oe[:, 2])
     dirs = np.where(inv % 2 == 1, -d.edge_dirs, d.edge_dirs)
     ev = np.where(d.edge_vertices >= 0, newid[np.maximum(d.edge_vertices, 0)], -1)
+    sw = (ev[:, 1] >= 0) & (ev[:, 1] < ev[:, 0])  # lower vertex id first, as _assemble does
+    ev = np.where(sw[:, None], ev[:, ::-1], ev)
+    dirs = np.where(sw, -dirs, dirs)
     eo = _edge_order(ebs, ev[:, 0], ev[:, 1], n, V)
+    if len(eo) > 1:
+        # the unsorted assembly may list an edge twice (traced from both ends)
+        es, vs = ebs[eo], ev[eo]
+        first = np.ones(len(eo), dtype=bool)
+        first[1:] = (es[1:] != es[:-1]).any(axis=1) | (vs[1:] != vs[:-1]).any(axis=1)
+        eo = eo[first]
     ce = np.sort(perm[d.closed_edges], axis=1)
     if len(ce):
         ce = ce[np.lexsort((ce[:, 2], ce[:, 1], ce[:, 0]))]
@@ -629,7 +643,7 @@ CHUNK_K = 8
 
 def _trace_all(
     b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None,
-    skip_hint=None,
+    skip_hint=None, sort=True,
 ) -> Diagram:
     """Seed vertices (from seed edge points and/or prior vertices), then trace all edges.
 
@@ -752,7 +766,7 @@ def _trace_all(
         ke = edge_rec[0]
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
-    return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start)
+    return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort)
 
 
 def _merge_degenerate(table: _VertexTable, n: int):
@@ -765,20 +779,32 @@ def _merge_degenerate(table: _VertexTable, n: int):
     # include every vertex sharing a (rounded) sphere with a degenerate one
     rscale = float(np.abs(table.t).max()) if len(table.t) else 1.0
     tol = 1e-9 * (np.abs(table.t) + 1e-3 * rscale) + 1e-13 * np.abs(table.p).max(axis=1)
-    key = np.round(np.column_stack([table.p, table.t]) / (tol[:, None] * 4.0 + 1e-300)).astype(np.int64)
+    scale = tol * 4.0 + 1e-300
+    # only vertices whose rounded radius another vertex shares can share a rounded sphere
+    tk = np.round(table.t / scale).astype(np.int64)
+    o = np.argsort(tk, kind="stable")
+    eq = tk[o][1:] == tk[o][:-1]
+    dup = np.zeros(V, dtype=bool)
+    dup[1:] |= eq
+    dup[:-1] |= eq
+    sel = o[dup]
+    if len(sel) == 0:
+        return gid
+    key = np.round(np.column_stack([table.p[sel], table.t[sel]]) / scale[sel, None]).astype(np.int64)
     # group by exact rounded key
     order = np.lexsort(key.T[::-1])
     ks = key[order]
-    first = np.ones(V, dtype=bool)
+    first = np.ones(len(sel), dtype=bool)
     first[1:] = (ks[1:] != ks[:-1]).any(axis=1)
-    rep = order[first]
+    rep = sel[order[first]]
     grp = np.cumsum(first) - 1
-    gid = np.empty(V, dtype=np.int64)
-    gid[order] = rep[grp]
+    gid[sel[order]] = rep[grp]
     return gid
 
 
-def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Diagram:
+def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=True) -> Diagram:
+    """The diagram from the traced table. With ``sort=False`` (when :func:`_unpermute` follows,
+    which sorts and deduplicates anyway) vertices stay in table order and duplicate edges remain."""
     n = b.n
     gid = _merge_degenerate(table, n)
     if (gid == np.arange(len(gid))).all():
@@ -801,17 +827,21 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         vb = gb_u.reshape(V, 4) if V else np.zeros((0, 4), dtype=np.int64)
     vp = table.p[reps]
     vt = table.t[reps]
-    # vertex order: by quadruple then radius (Voronota's layout)
-    order = _vertex_order(vb, vt, n)
-    newid = np.empty(V, dtype=np.int64)
-    newid[order] = np.arange(V)
-    vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
-    # regroup generator CSR in the new order
-    gvn = newid[gv_u]
-    o2 = np.argsort(gvn * max(n, 1) + gb_u)
-    gb_s = gb_u[o2]
-    goff = np.zeros(V + 1, dtype=np.int64)
-    np.cumsum(deg, out=goff[1:])
+    if sort:
+        # vertex order: by quadruple then radius (Voronota's layout)
+        order = _vertex_order(vb, vt, n)
+        newid = np.empty(V, dtype=np.int64)
+        newid[order] = np.arange(V)
+        vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
+        # regroup generator CSR in the new order
+        gvn = newid[gv_u]
+        o2 = np.argsort(gvn * max(n, 1) + gb_u)
+        gb_s = gb_u[o2]
+        goff = np.zeros(V + 1, dtype=np.int64)
+        np.cumsum(deg, out=goff[1:])
+    else:
+        newid = np.arange(V)
+        gb_s = gb_u  # already grouped by vertex, balls ascending
     # edges
     if edge_rec:
         er = np.concatenate(edge_rec)
@@ -828,13 +858,13 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         hi = np.where(sw, v0, v1)
         dr = np.where(sw, -dr, dr)
         ek = np.column_stack([tri, lo, hi, dr])[nondeg]
-        if len(ek):
+        if len(ek) and sort:
             o = _edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)
             ek = ek[o]
             first = np.ones(len(ek), dtype=bool)
             first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
             ek = ek[first]
-        else:
+        elif not len(ek):
             ek = np.zeros((0, 6), dtype=np.int64)
         edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
     else:
@@ -852,20 +882,20 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start) -> Dia
         np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else np.zeros((0, 3), dtype=np.int64)
     )
     # neighbours
-    pairs = [seed_pairs.reshape(-1, 2)]
+    sp = seed_pairs.reshape(-1, 2)
+    pairs = [(sp[:, 0], sp[:, 1])]
     if V:
         # all pairs of each vertex's generator set
         cnt = deg
         for a in range(int(cnt.max())):
             for c2 in range(a + 1, int(cnt.max())):
                 m = cnt > c2
-                pairs.append(np.column_stack([gb_s[goff[:-1][m] + a], gb_s[goff[:-1][m] + c2]]))
+                pairs.append((gb_s[goff[:-1][m] + a], gb_s[goff[:-1][m] + c2]))
     # an edge with a vertex adds no pair its vertex lacks: only vertex-less edges count
     for arr in (edge_balls[(edge_vertices < 0).all(axis=1)], closed_edges):
         if len(arr):
-            pairs += [arr[:, [0, 1]], arr[:, [0, 2]], arr[:, [1, 2]]]
-    allp = np.concatenate(pairs).astype(np.int64) if pairs else np.zeros((0, 2), dtype=np.int64)
-    noff, nidx = _pairs_to_csr(n, allp)
+            pairs += [(arr[:, 0], arr[:, 1]), (arr[:, 0], arr[:, 2]), (arr[:, 1], arr[:, 2])]
+    noff, nidx = _pairs_to_csr(n, pairs)
     d = Diagram(
         centers=b.c,
         radii=b.r,
