@@ -533,7 +533,21 @@ def _vertex_order(vb: np.ndarray, vt: np.ndarray, n: int) -> np.ndarray:
 def _edge_order(eb: np.ndarray, v0: np.ndarray, v1: np.ndarray, n: int, V: int) -> np.ndarray:
     """Order of edges by triple, then end vertices (v0, v1 >= -1)."""
     n = max(n, 1)
-    return np.lexsort((v1, eb[:, 2] * (V + 2) + (v0 + 1), eb[:, 0] * n + eb[:, 1]))
+    if n >= 2_000_000:
+        return np.lexsort((v1, eb[:, 2] * (V + 2) + (v0 + 1), eb[:, 0] * n + eb[:, 1]))
+    # one packed key for the triple; the few triples with several edges are ordered by vertices
+    tk = (eb[:, 0] * n + eb[:, 1]) * n + eb[:, 2]
+    o = np.argsort(tk)
+    ts = tk[o]
+    tie = np.zeros(len(o), dtype=bool)
+    if len(o) > 1:
+        eq = ts[1:] == ts[:-1]
+        tie[1:] |= eq
+        tie[:-1] |= eq
+    if tie.any():
+        sub = o[tie]
+        o[tie] = sub[np.lexsort((v1[sub], v0[sub], tk[sub]))]
+    return o
 
 
 def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Diagram:
@@ -857,16 +871,21 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         lo = np.where(sw, v1, v0)
         hi = np.where(sw, v0, v1)
         dr = np.where(sw, -dr, dr)
-        ek = np.column_stack([tri, lo, hi, dr])[nondeg]
-        if len(ek) and sort:
-            o = _edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)
-            ek = ek[o]
-            first = np.ones(len(ek), dtype=bool)
-            first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
-            ek = ek[first]
-        elif not len(ek):
-            ek = np.zeros((0, 6), dtype=np.int64)
-        edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
+        if not sort:
+            # unsorted (see the docstring): no packed copy of the edge rows
+            if not nondeg.all():
+                tri, lo, hi, dr = tri[nondeg], lo[nondeg], hi[nondeg], dr[nondeg]
+            edge_balls, edge_vertices, edge_dirs = tri, np.column_stack([lo, hi]), dr.astype(np.float64)
+        else:
+            ek = np.column_stack([tri, lo, hi, dr])[nondeg]
+            if len(ek):
+                ek = ek[_edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)]
+                first = np.ones(len(ek), dtype=bool)
+                first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
+                ek = ek[first]
+            else:
+                ek = np.zeros((0, 6), dtype=np.int64)
+            edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
     else:
         edge_balls = np.zeros((0, 3), dtype=np.int64)
         edge_vertices = np.zeros((0, 2), dtype=np.int64)
