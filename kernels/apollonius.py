@@ -465,6 +465,7 @@ class TraceResult:
     mu: wp.float64
     delta: wp.float64  # parameter step from the start
     degenerate: int  # 1 when another ball is tangent at (numerically) the same point
+    far: int  # 1 when an ellipse arc reached the far radius with no ball met (an unbounded end)
 
 
 @wp.func
@@ -655,6 +656,7 @@ def trace_edge(
     res = TraceResult()
     res.e = -1
     res.degenerate = 0
+    res.far = 0
     A = centers[a]
     B = centers[b]
     C = centers[c]
@@ -666,7 +668,9 @@ def trace_edge(
     one = wp.float64(1.0)
     two = wp.float64(2.0)
     full = TWO_PI
-    eps_s = wp.float64(1.0e-10)
+    # roots within eps_s * sc of the start are at the start (round-off of a degenerate vertex's
+    # other tangent balls): they count only if they enter, never as behind the start
+    eps_s = wp.float64(1.0e-7)
     sc = wp.float64(1.0)
     if tri.kind == TRI_OPEN:
         sc = tri.scale + wp.abs(s0)
@@ -679,6 +683,7 @@ def trace_edge(
         D = descent_cap(tri, s0, dir, zero, t0, D, big_r)  # a big sphere descending: see below
     t_tail = wp.float64(2.0) * r_all
     tail = bool(False)
+    far_stop = bool(False)
     # the search covers the arc in segments [D_lo, D]: the part before D_lo is certified, and the
     # best root found so far (possibly beyond D) is kept across segments
     D_lo = zero
@@ -841,7 +846,7 @@ def trace_edge(
                             dl = dir * (s - s0)
                             if tri.kind == TRI_ELLIPSE:
                                 dl = dl - full * wp.floor(dl / full)
-                                if dl > full - eps_s:
+                                if dl > full - eps_s * sc:
                                     dl = dl - full
                             if e == excl and wp.abs(dl) <= wp.float64(1.0e-7) * sc:
                                 if tri.kind == TRI_ELLIPSE:
@@ -879,6 +884,9 @@ def trace_edge(
             return res
         if tail:
             return res  # certified: nothing on the arc nor on its tail
+        if far_stop:
+            res.far = 1
+            return res  # an ellipse arc reached the far radius: at infinity, like an open one
         D_lo = D
         t_lo = t_end
         mu_lo = mu_end
@@ -912,6 +920,20 @@ def trace_edge(
             ext = dir * (s_x - s0)
             if ext > D_lo and D > ext:
                 D = ext
+        if tri.kind == TRI_ELLIPSE and tri.tc + tri.at > t_far and trisector_t_at(tri, s0 + dir * D) > t_far:
+            # the far rule on an ellipse (segments are monotone here): search up to where the
+            # radius reaches t_far, and end the edge there if no ball is met
+            cf = wp.clamp((t_far - tri.tc) / tri.at, -one, one)
+            ac = wp.acos(cf)
+            s_lo = s0 + dir * D_lo
+            u1 = dir * (ac - s_lo)
+            u1 = u1 - full * wp.floor(u1 / full)
+            u2 = dir * (-ac - s_lo)
+            u2 = u2 - full * wp.floor(u2 / full)
+            Dc = D_lo + wp.min(u1, u2)
+            if Dc < D:
+                D = Dc
+            far_stop = True
     return res
 
 
@@ -1182,7 +1204,8 @@ def trace_from(
     Direction: away from ball ``excl[i]`` (the fourth ball of the start vertex) when it is >= 0,
     else ``dir_in[i]`` (+1 or -1 along the curve parameter).
     out_flags bits: 1 degenerate (another ball tangent at the found point), 2 open trisector,
-    4 ellipse trisector, 8 no trisector.
+    4 ellipse trisector, 8 no trisector, 16 traced towards decreasing parameter, 32 an ellipse
+    arc that reached the far radius (an unbounded end, as on an open branch).
     """
     i = wp.tid()
     tr3 = triples[i]
@@ -1217,6 +1240,8 @@ def trace_from(
         flags = 4
     if dir < wp.float64(0.0):
         flags = flags | 16
+    if res.far != 0:
+        flags = flags | 32
     if res.e >= 0:
         out_e[i] = res.e
         out_t[i] = res.t

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from oracle import brute_vertices, hidden_mask
@@ -285,3 +287,30 @@ def test_mixed_radii_one_to_fifteen():
         c, r = np.array(c), np.array(r)
         d = voronoi.build(c, r)
         assert_same_vertices(d, c, r)
+
+
+def _empty_and_tangent(d, c, r):
+    """Brute force, independent of the tracing: every vertex sphere is tangent to its generators
+    and no other ball enters it."""
+    sc = 1.0 + np.abs(d.vertex_radii) + r.max()
+    dist = np.linalg.norm(c[None, :, :] - d.vertex_centers[:, None, :], axis=2) - r[None, :] - d.vertex_radii[:, None]
+    gen = np.zeros_like(dist, dtype=bool)
+    for v in range(len(d.vertex_radii)):
+        gen[v, d.vertex_generators(v)] = True
+    tang = np.where(gen, np.abs(dist), 0.0).max(axis=1)
+    other = np.where(gen, np.inf, dist).min(axis=1)
+    return (tang <= 1e-6 * sc).all() and (other >= -1e-7 * sc).all()
+
+
+def test_tangent_packing_with_a_ball_on_the_base_plane():
+    # a real packing state (many exactly tangent balls, radii 1.3-45, a big ball on z = 0) once
+    # made tracing run away: a round-off root of a degenerate vertex's sixth tangent ball was taken
+    # as lying behind the start, and a near-parabolic ellipse trisector was followed through
+    # t ~ 1e13 (beyond the far radius, where the grid search is meaningless)
+    c, r = read_balls(Path(__file__).parent / "data" / "packing_cyl90_tangent.xyzr")
+    d = voronoi.build(c, r)
+    assert len(d.vertex_radii) < 6 * len(r)
+    assert _empty_and_tangent(d, c, r)
+    di = voronoi.build(c[:722], r[:722]).insert(c[722:], r[722:])
+    assert np.array_equal(di.vertex_balls, d.vertex_balls)
+    assert np.array_equal(di.faces, d.faces)

@@ -703,8 +703,9 @@ def _trace_all(
         m = len(seed_triples)
         e, p, t, f = b.trace(seed_triples, -np.ones(m, np.int64), seed_p, seed_t, np.ones(m))
         miss = e < 0
-        # open trisectors that met nothing: try the other direction
-        again = np.nonzero(miss & ((f & 2) != 0))[0]
+        # open trisectors (and ellipses through the far radius) that met nothing: try the other
+        # direction
+        again = np.nonzero(miss & ((f & (2 | 32)) != 0))[0]
         if len(again):
             e2, p2, t2, f2 = b.trace(
                 seed_triples[again], -np.ones(len(again), np.int64), seed_p[again], seed_t[again],
@@ -712,7 +713,7 @@ def _trace_all(
             )
             e[again], p[again], t[again], f[again] = e2, p2, t2, f2
             open_free.append(seed_triples[again[e2 < 0]])
-        closed.append(seed_triples[miss & ((f & 4) != 0) & (e < 0)])
+        closed.append(seed_triples[miss & ((f & 4) != 0) & ((f & 32) == 0) & (e < 0)])
         hit = e >= 0
         q = np.column_stack([seed_triples[hit], e[hit]])
         qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
