@@ -718,9 +718,13 @@ def _trace_all(
         q = np.column_stack([seed_triples[hit], e[hit]])
         qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
         table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
-    # --- frontier rounds
+    # --- frontier rounds; ``dirty`` marks the vertices that may have an untraced half-edge (all
+    # new ones and those whose half-edges are re-opened), so a round does not scan the whole table
     nv_before = len(table.t)
+    dirty = np.ones(max(2 * len(table.t), 1024), dtype=bool)
     while True:
+        if len(dirty) < len(table.t):
+            dirty = np.concatenate([dirty, np.ones(max(len(table.t), len(dirty)), dtype=bool)])
         if first_new is not None and prior_ids is not None and len(prior_ids):
             newv = np.arange(nv_before, len(table.t))
             nv_before = len(table.t)
@@ -739,7 +743,13 @@ def _trace_all(
                 sel = sel[~retraced[sel]]
                 retraced[sel] = True
                 table.queued[prior_ids[sel // 4], sel % 4] = False
-        vq, slot = np.nonzero(~table.queued)
+                dirty[prior_ids[sel // 4]] = True
+        cand = np.nonzero(dirty[: len(table.t)])[0]
+        open_he = ~table.queued[cand]
+        busy = open_he.any(axis=1)
+        dirty[cand[~busy]] = False
+        rq, slot = np.nonzero(open_he[busy])
+        vq = cand[busy][rq]
         if len(vq) == 0:
             break
         rounds += 1
@@ -775,6 +785,7 @@ def _trace_all(
             found = fkey[o][pos] == hk
             reached = np.where(found, w[o][pos], -1) == prior_ids[skip_hint[0]]
             table.queued[prior_ids[skip_hint[0][~reached]], skip_hint[1][~reached]] = False
+            dirty[prior_ids[skip_hint[0][~reached]]] = True
     b.rounds = rounds
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
@@ -795,17 +806,20 @@ def _merge_degenerate(table: _VertexTable, n: int):
     rscale = float(np.abs(table.t).max()) if len(table.t) else 1.0
     tol = 1e-9 * (np.abs(table.t) + 1e-3 * rscale) + 1e-13 * np.abs(table.p).max(axis=1)
     scale = tol * 4.0 + 1e-300
-    # only vertices whose rounded radius another vertex shares can share a rounded sphere
-    tk = np.round(table.t / scale).astype(np.int64)
-    o = np.argsort(tk, kind="stable")
-    eq = tk[o][1:] == tk[o][:-1]
+    # only vertices whose rounded sphere's hash another vertex shares can share a rounded sphere
+    kall = np.round(np.column_stack([table.p, table.t]) / scale[:, None]).astype(np.int64)
+    hsh = kall[:, 0] * np.int64(-7046029254386353131)
+    for j in (1, 2, 3):
+        hsh = (hsh ^ kall[:, j]) * np.int64(-7046029254386353131)  # wraps: a hash, not a key
+    o = np.argsort(hsh, kind="stable")
+    eq = hsh[o][1:] == hsh[o][:-1]
     dup = np.zeros(V, dtype=bool)
     dup[1:] |= eq
     dup[:-1] |= eq
     sel = o[dup]
     if len(sel) == 0:
         return gid
-    key = np.round(np.column_stack([table.p[sel], table.t[sel]]) / scale[sel, None]).astype(np.int64)
+    key = kall[sel]
     # group by exact rounded key
     order = np.lexsort(key.T[::-1])
     ks = key[order]
