@@ -638,21 +638,28 @@ def trace_edge(
     r_all: wp.float64,
     r_guess: wp.float64,
 ) -> TraceResult:
-    t_far = FAR_FACTOR * r_all
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
     ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an
-    ellipse it counts as met after a full turn).
+    ellipse it counts as met after a full turn). Roots of other balls within 1e-7 (relative) of
+    the start are at the start (a degenerate vertex): they count only if the ball enters there.
 
-    Certificate: the search covers the arc [s0, s0 + dir*D]. The arc is cut into four pieces,
-    each inside a rectangle of (t, mu); a ball can enter a sphere of a piece only if (1) it is in
-    the piece's bounding ball (:func:`arc_bound`) and within r_m + r_e + 2 t_hi of each of the three
-    centres, and (2) the linear form of :func:`corner_in` is negative at a corner of the rectangle.
-    Every ball passing these filters is solved, so the first root found at delta <= D is exact.
-    Otherwise D grows to that root, or doubles; past a far radius an open arc's tail to infinity
+    Certificate: the search covers the arc in segments [D_lo, D] (D_lo = 0 first), each cut into
+    four pieces; a piece lies inside the triangle of its end points and end tangents in (t, mu)
+    (:func:`piece_hull`; the (t, mu) rectangle where that is smaller). A ball can enter a sphere
+    of a piece only if (1) it is in the piece's bounding ball (:func:`arc_bound`) and within
+    r_m + r_e + 2 t_hi of each of the three centres, and (2) for a big piece, the linear form of
+    :func:`corner_in` is negative at a corner of the hull. Every ball passing these filters is
+    solved; the best root over all segments so far is kept, so the first root at delta <= D is
+    exact. Otherwise the next segment ends at that root or doubles the certified length, but
+    never crosses the bottom of an open branch, an extreme of a big ellipse, or (descending from a
+    big sphere) the point where the radius halves: pieces stay monotone and their hulls thin.
+    Far radius (``t_far``): an open arc reaching it is unbounded; an ellipse arc is searched up to
+    it and then ends there too (flag ``far``). Past 2 x the extent an open arc's tail to infinity
     is covered by a wedge in (t, mu) whose linear-form test is a sphere at the apex and two
     half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls.
     """
+    t_far = FAR_FACTOR * r_all
     res = TraceResult()
     res.e = -1
     res.degenerate = 0

@@ -35,7 +35,8 @@ Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same spher
 Far radius: an empty sphere larger than 10^4 times the extent of the ball set (``r_all``, the
 diagonal of the centres' box plus twice the largest radius) is numerically a half-space in float64 (its tangency
 residual is ~1e-10 of the extent); it is treated as at infinity, so an edge that reaches it is
-reported as unbounded. Voronota's GFP reference (largest sphere 6461 for an extent of ~90) lies
+reported as unbounded (on an open trisector branch and on a near-parabolic ellipse alike).
+Voronota's GFP reference (largest sphere 6461 for an extent of ~90) lies
 well inside this limit; balls resting on a plane (granular scenes) produce spheres of 1e5-1e7 x
 the extent under the plane, where tracing in float64 would be noise, and this rule drops them.
 
