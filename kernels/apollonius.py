@@ -184,6 +184,34 @@ def root_admissible(tri: Trisector, t: wp.float64, rmin4: wp.float64) -> bool:
 
 
 @wp.func
+def polish_cut(
+    tri: Trisector, m0: wp.float64, m1: wp.float64, k: wp.float64, t: wp.float64, mu: wp.float64
+) -> wp.vec2d:
+    """Two Newton steps on ``mu^2 = alpha t^2 + 2 beta t + gamma``, ``m0 - t m1 - mu k = 0``.
+
+    When the fourth centre is nearly in the plane of the three (small k), t is a near-double root
+    of the quadratic (accurate to ~sqrt(eps)) and mu = (m0 - t m1) / k amplifies that error; the
+    2 x 2 system itself is well conditioned there (its two roots lie far apart in mu), so Newton
+    restores full precision. A step is taken only when it lowers the residual."""
+    two = wp.float64(2.0)
+    for _ in range(2):
+        f1 = mu * mu - ((tri.alpha * t + two * tri.beta) * t + tri.gamma)
+        f2 = m0 - t * m1 - mu * k
+        det = two * ((tri.alpha * t + tri.beta) * k + mu * m1)
+        if det == wp.float64(0.0):
+            break
+        tn = t + (k * f1 + two * mu * f2) / det
+        mn = mu + (two * (tri.alpha * t + tri.beta) * f2 - m1 * f1) / det
+        g1 = mn * mn - ((tri.alpha * tn + two * tri.beta) * tn + tri.gamma)
+        g2 = m0 - tn * m1 - mn * k
+        if not (wp.abs(g1) + wp.abs(g2) < wp.abs(f1) + wp.abs(f2)):
+            break
+        t = tn
+        mu = mn
+    return wp.vec2d(t, mu)
+
+
+@wp.func
 def trisector_cut(
     tri: Trisector, m0: wp.float64, m1: wp.float64, k: wp.float64, kscale: wp.float64
 ) -> wp.vec4d:
@@ -236,9 +264,13 @@ def trisector_cut(
     mua = zero
     mub = zero
     if ta != inf:
-        mua = (m0 - ta * m1) / k
+        ra_ = polish_cut(tri, m0, m1, k, ta, (m0 - ta * m1) / k)
+        ta = ra_[0]
+        mua = ra_[1]
     if tb != inf:
-        mub = (m0 - tb * m1) / k
+        rb_ = polish_cut(tri, m0, m1, k, tb, (m0 - tb * m1) / k)
+        tb = rb_[0]
+        mub = rb_[1]
     return wp.vec4d(ta, mua, tb, mub)
 
 
@@ -681,8 +713,9 @@ def trace_edge(
     sc = wp.float64(1.0)
     if tri.kind == TRI_OPEN:
         sc = tri.scale + wp.abs(s0)
-    # initial arc length guess in parameter units
-    D = r_guess + rmax + wp.float64(0.5) * wp.max(t0, zero)
+    # initial arc length guess in parameter units: short, since segments never search an arc part
+    # twice (a long first guess solves ~2x more candidates than the arc needs)
+    D = wp.float64(0.5) * (r_guess + rmax) + wp.float64(0.25) * wp.max(t0, zero)
     if tri.kind == TRI_ELLIPSE:
         D = wp.min(full, D / wp.max(tri.at, tri.mu_ax))
     big_r = wp.float64(4.0) * (r_guess + rmax)
@@ -892,8 +925,10 @@ def trace_edge(
         if tail:
             return res  # certified: nothing on the arc nor on its tail
         if far_stop:
-            res.far = 1
-            return res  # an ellipse arc reached the far radius: at infinity, like an open one
+            # the arc reached the far radius: at infinity (an ellipse arc is flagged as such)
+            if tri.kind == TRI_ELLIPSE:
+                res.far = 1
+            return res
         D_lo = D
         t_lo = t_end
         mu_lo = mu_end
@@ -913,10 +948,19 @@ def trace_edge(
             D = wp.min(full, D * two)
         else:
             D = descent_cap(tri, s0, dir, D_lo, t_lo, D * two + r_guess, big_r)
-            if trisector_t_at(tri, s0 + dir * D) > t_far and dir * trisector_mu_at(tri, s0 + dir * D) > zero:
-                return res  # the arc reaches the far radius: an unbounded edge
-            if trisector_t_at(tri, s0 + dir * D) > t_tail and dir * trisector_mu_at(tri, s0 + dir * D) > zero and tri.alpha > wp.float64(1.0e-6):
-                tail = True
+            t_next = trisector_t_at(tri, s0 + dir * D)
+            up = dir * trisector_mu_at(tri, s0 + dir * D) > zero
+            if t_next > t_tail and up and tri.alpha > wp.float64(1.0e-6):
+                tail = True  # the wedge covers the rest of the arc (roots past t_far are dropped)
+            elif t_next > t_far and up:
+                # search up to the point of radius t_far (mu^2 = g(t_far) there), then the edge is
+                # unbounded: the segment must not stop short of it, a root may lie just before it
+                gf = (tri.alpha * t_far + two * tri.beta) * t_far + tri.gamma
+                Df = wp.sqrt(wp.max(gf, zero)) - dir * s0
+                if Df <= D_lo:
+                    return res
+                D = wp.min(D, Df * (one + wp.float64(1.0e-12)))
+                far_stop = True
         if tri.kind == TRI_ELLIPSE and tri.tc + tri.at > big_r:
             # on a big ellipse segments end at the extremes of t and mu (monotone pieces, thin hulls)
             qa = wp.float64(1.5707963267948966)

@@ -302,6 +302,13 @@ def _empty_and_tangent(d, c, r):
     return (tang <= 1e-6 * sc).all() and (other >= -1e-7 * sc).all()
 
 
+def _four_edge_ends(d):
+    """Every non-degenerate vertex ends exactly four edges (one per triple of its quadruple)."""
+    ev = d.edge_vertices
+    ends = np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii))
+    return bool((ends[d.vertex_degree == 4] == 4).all())
+
+
 def test_tangent_packing_with_a_ball_on_the_base_plane():
     # a real packing state (many exactly tangent balls, radii 1.3-45, a big ball on z = 0) once
     # made tracing run away: a round-off root of a degenerate vertex's sixth tangent ball was taken
@@ -311,6 +318,19 @@ def test_tangent_packing_with_a_ball_on_the_base_plane():
     d = voronoi.build(c, r)
     assert len(d.vertex_radii) < 6 * len(r)
     assert _empty_and_tangent(d, c, r)
+    # a root just below the far radius on an open arc was once skipped (edge sent to infinity)
+    assert _four_edge_ends(d)
     di = voronoi.build(c[:722], r[:722]).insert(c[722:], r[722:])
     assert np.array_equal(di.vertex_balls, d.vertex_balls)
     assert np.array_equal(di.faces, d.faces)
+
+
+def test_nearly_coplanar_fourth_centres():
+    # a crop of a random set where a fourth centre lies almost in the plane of three: mu of the
+    # tangent sphere was once so inaccurate that the root was rejected, non-empty "vertices" were
+    # traced past it and 100 of 1,281 vertices were wrong
+    c, r = read_balls(Path(__file__).parent / "data" / "near_coplanar_249.xyzr")
+    d = voronoi.build(c, r)
+    assert _empty_and_tangent(d, c, r)
+    assert _four_edge_ends(d)
+    assert len(d.vertex_radii) == 1281
