@@ -1672,3 +1672,270 @@ def vertices_entered(
                     if wp.length(centers[e] - P) - radii[e] < t - wp.float64(1.0e-12) * (rmax + wp.abs(t)):
                         entered[v] = 1
                         return
+
+
+# ----------------------------------------------------------------------------------------------
+# the walk at infinity: the far sphere (radius T = FAR_FACTOR x extent) tangent to three balls
+#
+# Edges that reach the far radius cross the boundary of the union of the balls inflated by T. That
+# boundary is connected (every inflated ball contains the centre of the set, so the union is
+# star-shaped), and so is its graph: crossings (spheres of radius T tangent to three balls) joined
+# by arcs (tangent to two balls: circles). Walking it from the known crossings finds every edge
+# that reaches infinity, including those of vertices that no finite edge connects to the rest
+# (the huge spheres above and below a nearly flat set of balls).
+
+
+@wp.func
+def far_mu(tri: Trisector, T: wp.float64) -> wp.float64:
+    """|mu| of the trisector's points at radius T (-1 when it has none)."""
+    g = (tri.alpha * T + wp.float64(2.0) * tri.beta) * T + tri.gamma
+    if tri.kind == TRI_NONE or g < wp.float64(0.0):
+        return wp.float64(-1.0)
+    return wp.sqrt(g)
+
+
+@wp.func
+def far_slack(
+    g: BallGrid, centers: wp.array(dtype=wp.vec3d), radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int), rmax: wp.float64, P: wp.vec3d, T: wp.float64, a: int, b: int, c: int,
+) -> wp.float64:
+    """min(0, min over active balls other than a, b, c of |P - x| - r_x - T): 0 when the sphere
+    (P, T) is empty. Only blocks of the grid the sphere reaches are visited."""
+    best = wp.float64(0.0)
+    nbx = (g.nx + 3) / 4
+    nby = (g.ny + 3) / 4
+    nbz = (g.nz + 3) / 4
+    reach = T + rmax
+    four_h = wp.float64(4.0) * g.h
+    for kb in range(nbz):
+        for jb in range(nby):
+            for ib in range(nbx):
+                blo = g.lower + wp.vec3d(wp.float64(ib) * four_h, wp.float64(jb) * four_h, wp.float64(kb) * four_h)
+                bhi = blo + wp.vec3d(four_h, four_h, four_h)
+                if box_dist2(blo, bhi, P) >= reach * reach:
+                    continue
+                for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
+                    for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
+                        for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
+                            clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
+                            if box_dist2(clo, clo + wp.vec3d(g.h, g.h, g.h), P) >= reach * reach:
+                                continue
+                            cell = (kk * g.ny + jj) * g.nx + ii
+                            for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                                e = g.cell_balls[q]
+                                if e == a or e == b or e == c or active[e] == 0:
+                                    continue
+                                best = wp.min(best, wp.length(P - centers[e]) - radii[e] - T)
+    return best
+
+
+@wp.kernel
+def far_crossings(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    triples: wp.array(dtype=wp.vec3i),
+    T: wp.float64,
+    tol: wp.float64,
+    out_p: wp.array(dtype=wp.vec3d),
+    out_ok: wp.array(dtype=int),
+    out_dir: wp.array(dtype=wp.float64),
+    out_kind: wp.array(dtype=int),
+):
+    """The two points of radius T on the trisector of (sorted) ``triples[i]``: out index 2i + side
+    (side 1: mu > 0); ok = 1 where the sphere there is empty (not checked when tol < 0); dir = the
+    inward direction of the curve parameter (towards smaller radii); kind = the trisector's kind."""
+    tid = wp.tid()
+    i = tid / 2
+    side = tid - 2 * i
+    out_ok[tid] = 0
+    tr3 = triples[i]
+    tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    out_kind[tid] = tri.kind
+    mu = far_mu(tri, T)
+    if mu < wp.float64(0.0):
+        return
+    if side == 0:
+        mu = -mu
+    P = trisector_point(tri, T, mu)
+    out_p[tid] = P
+    # open branch: the radius grows with |mu|; ellipse: t = tc + at cos(s), mu = mu_ax sin(s)
+    d = -wp.sign(mu)
+    if tri.kind == TRI_ELLIPSE:
+        d = wp.sign(mu)
+    if d == wp.float64(0.0):
+        d = wp.float64(1.0)
+    out_dir[tid] = d
+    if tol < wp.float64(0.0) or far_slack(g, centers, radii, active, rmax, P, T, tr3[0], tr3[1], tr3[2]) >= -tol:
+        out_ok[tid] = 1
+
+
+@wp.func
+def far_hit(
+    X: wp.vec3d, rx: wp.float64, A: wp.vec3d, ra: wp.float64, m: wp.vec3d, e1: wp.vec3d, e2: wp.vec3d,
+    rho: wp.float64, T: wp.float64, dir: wp.float64,
+) -> wp.float64:
+    """Angle (along dir, in [0, 2 pi)) at which ball (X, rx) enters the sphere of radius T that
+    rolls on the far circle (m, rho, e1, e2) of ball A and another; F64_INF if it never does.
+    Inside at phi iff Ax cos(phi) + Bx sin(phi) < Cx; the coefficients avoid the cancellation of
+    the squares of T."""
+    two = wp.float64(2.0)
+    Ax = two * rho * wp.dot(m - X, e1)
+    Bx = two * rho * wp.dot(m - X, e2)
+    Cx = (rx - ra) * (rx + ra + two * T) - wp.dot(A - X, two * m - A - X)
+    R = wp.sqrt(Ax * Ax + Bx * Bx)
+    if R == wp.float64(0.0):
+        return F64_INF
+    q = Cx / R
+    if q <= -wp.float64(1.0) or q >= wp.float64(1.0):
+        return F64_INF  # never inside (or inside everywhere: not a ball an empty start allows)
+    dl = dir * (wp.atan2(Bx, Ax) + dir * wp.acos(q))
+    return dl - TWO_PI * wp.floor(dl / TWO_PI)
+
+
+@wp.kernel
+def far_walk(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    triples: wp.array(dtype=wp.vec3i),
+    start_p: wp.array(dtype=wp.vec3d),
+    T: wp.float64,
+    cand_off: wp.array(dtype=int),
+    cand_idx: wp.array(dtype=int),
+    out_x: wp.array(dtype=int),
+    out_p: wp.array(dtype=wp.vec3d),
+):
+    """From the crossing (triples[i], start_p[i]) along the arc of ridge k = tid % 3 (the far
+    circle |P - A| = ra + T, |P - B| = rb + T of two of its balls, leaving the third) to the first
+    ball met: out_x (-1: none) and the crossing point there. ``cand_idx[cand_off[tid]:
+    cand_off[tid + 1]]`` are balls likely met (known crossings on the same circle): tried first,
+    they make the bound below cut almost every block.
+
+    Certificate: while a ball is outside the rolling sphere its slack changes at most at the rate
+    w (1 + ra / T) per radian, w = the ball's distance from the a-b axis, so a block of the grid
+    whose slack at the start exceeds best x that rate cannot hold the first ball. Blocks near the
+    start sphere go first (a good best early), then all blocks under that bound."""
+    tid = wp.tid()
+    i = tid / 3
+    k = tid - 3 * i
+    out_x[tid] = -1
+    tr3 = triples[i]
+    a = tr3[0]
+    b = tr3[1]
+    c = tr3[2]
+    if k == 1:
+        b = tr3[2]
+        c = tr3[1]
+    elif k == 2:
+        a = tr3[1]
+        b = tr3[2]
+        c = tr3[0]
+    A = centers[a]
+    ra = radii[a]
+    rb = radii[b]
+    u = centers[b] - A
+    dab = wp.length(u)
+    if dab == wp.float64(0.0):
+        return
+    u = u / dab
+    two = wp.float64(2.0)
+    s = (dab * dab + (ra - rb) * (ra + rb + two * T)) / (two * dab)
+    m = A + s * u
+    rho2 = (ra + T - s) * (ra + T + s)
+    if rho2 <= wp.float64(0.0):
+        return
+    rho = wp.sqrt(rho2)
+    P0 = start_p[i]
+    w = P0 - m
+    w = w - wp.dot(w, u) * u
+    if wp.length(w) == wp.float64(0.0):
+        return
+    e1 = wp.normalize(w)
+    e2 = wp.cross(u, e1)
+    # direction: into the outside arc of c, which has phi = 0 at one of its ends
+    Xc = centers[c]
+    psi_c = wp.atan2(wp.dot(m - Xc, e2), wp.dot(m - Xc, e1))
+    dir = wp.float64(1.0)
+    if psi_c < wp.float64(0.0):
+        dir = wp.float64(-1.0)
+    best = far_hit(Xc, radii[c], A, ra, m, e1, e2, rho, T, dir)
+    best_x = c
+    if best == F64_INF:
+        best_x = -1
+    for q in range(cand_off[tid], cand_off[tid + 1]):
+        x = cand_idx[q]
+        if x == a or x == b or x == c or active[x] == 0:
+            continue
+        dl = far_hit(centers[x], radii[x], A, ra, m, e1, e2, rho, T, dir)
+        if dl < best:
+            best = dl
+            best_x = x
+    rate_f = wp.float64(1.0) + ra / T
+    near = wp.float64(4.0) * (rmax + g.h)
+    nbx = (g.nx + 3) / 4
+    nby = (g.ny + 3) / 4
+    nbz = (g.nz + 3) / 4
+    for ps in range(2):
+        for kb in range(nbz):
+            for jb in range(nby):
+                for ib in range(nbx):
+                    blo = g.lower + wp.vec3d(wp.float64(ib * 4) * g.h, wp.float64(jb * 4) * g.h, wp.float64(kb * 4) * g.h)
+                    bhi = blo + wp.vec3d(wp.float64(4.0) * g.h, wp.float64(4.0) * g.h, wp.float64(4.0) * g.h)
+                    # slack lower bound at the start: the farthest point of the box from P0 is not
+                    # needed, the nearest is (then minus the largest radius)
+                    slack = wp.sqrt(box_dist2(blo, bhi, P0)) - T - rmax
+                    if ps == 0 and slack > near:
+                        continue
+                    if ps == 1 and slack <= near:
+                        continue
+                    bc = wp.float64(0.5) * (blo + bhi)
+                    dc = bc - A
+                    wmax = wp.length(dc - wp.dot(dc, u) * u) + wp.float64(3.4641016151377544) * g.h + rmax
+                    if slack > best * wmax * rate_f:
+                        continue
+                    for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
+                        for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
+                            for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
+                                clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
+                                chi = clo + wp.vec3d(g.h, g.h, g.h)
+                                cs = wp.sqrt(box_dist2(clo, chi, P0)) - T - rmax
+                                cd = wp.float64(0.5) * (clo + chi) - A
+                                cw = wp.length(cd - wp.dot(cd, u) * u) + wp.float64(0.8660254037844386) * g.h
+                                if cs > best * cw * rate_f:
+                                    continue
+                                cell = (kk * g.ny + jj) * g.nx + ii
+                                for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                                    x = g.cell_balls[q]
+                                    if x == a or x == b or x == c or active[x] == 0:
+                                        continue
+                                    dl = far_hit(centers[x], radii[x], A, ra, m, e1, e2, rho, T, dir)
+                                    if dl < best:
+                                        best = dl
+                                        best_x = x
+    if best_x < 0:
+        return
+    ph = dir * best
+    out_x[tid] = best_x
+    out_p[tid] = m + rho * (wp.cos(ph) * e1 + wp.sin(ph) * e2)
+
+
+@wp.kernel
+def far_side(
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    triples: wp.array(dtype=wp.vec3i),
+    pts: wp.array(dtype=wp.vec3d),
+    out_side: wp.array(dtype=int),
+):
+    """Side (1: mu > 0) of point pts[i] on the trisector of the sorted triple triples[i]."""
+    i = wp.tid()
+    tr3 = triples[i]
+    tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    out_side[i] = 0
+    if wp.dot(pts[i] - tri.o, tri.nh) > wp.float64(0.0):
+        out_side[i] = 1

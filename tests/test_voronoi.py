@@ -334,3 +334,33 @@ def test_nearly_coplanar_fourth_centres():
     assert _empty_and_tangent(d, c, r)
     assert _four_edge_ends(d)
     assert len(d.vertex_radii) == 1281
+
+
+def test_thin_slabs_match_brute_force():
+    # nearly coplanar centres: huge empty spheres above and below the slab, some of them joined to
+    # the rest only through infinity (found by the walk at infinity), and ill-conditioned tangent
+    # systems. The oracle's own linear solves lose some of these vertices: every vertex it lacks
+    # must then be independently tangent and empty; every vertex it has must be ours.
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        n = int(rng.integers(6, 30))
+        side = (n / 0.125) ** 0.5
+        thick = float(10 ** rng.uniform(-3, -0.3))
+        c = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(0, thick, n)])
+        r = rng.uniform(0.5, 1.5, n)
+        d = voronoi.build(c, r)
+        q, p, t = brute_vertices(c, r)
+        ours = {}
+        for i, k in enumerate(map(tuple, d.vertex_balls)):
+            ours.setdefault(k, []).append(i)
+        theirs = {}
+        for i, k in enumerate(map(tuple, q)):
+            theirs.setdefault(k, []).append(i)
+        for k, rows in theirs.items():
+            assert len(ours.get(k, [])) >= len(rows), (k, t[rows])
+        for k, rows in ours.items():
+            for i in rows:
+                g = np.linalg.norm(c - d.vertex_centers[i], axis=1) - r - d.vertex_radii[i]
+                assert np.abs(g[list(k)]).max() < 1e-9 * (1 + abs(d.vertex_radii[i]))
+                assert np.delete(g, list(k)).min() > -1e-9 * (1 + abs(d.vertex_radii[i]))
+        assert _four_edge_ends(d)

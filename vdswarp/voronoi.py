@@ -23,8 +23,19 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
 4. Every search is certified: candidates come from a grid query around c_a whose radius covers
    every ball that can enter any sphere of the traced arc (|c_e - c_a| < r_a + r_e + 2 t_max); the
    radius grows until it does; an open edge's tail to infinity is certified by a wedge test, so no
-   step scans all balls. Roots whose tangency residual exceeds 1e-7 of the triple's scale (round-off
-   in near-singular systems) are discarded rather than traced.
+   step scans all balls. Each root is polished by Newton steps on the 2 x 2 system of the
+   trisector conic and the fourth ball's plane (a fourth centre nearly in the plane of three makes
+   the closed-form root lose half its digits); a root whose tangency residual still exceeds 1e-7 of
+   the triple's scale (a near-singular system) is discarded rather than traced.
+5. The walk at infinity: edges that reach the far radius T (below) cross the far sphere, and the
+   crossings (spheres of radius T tangent to three balls) joined by arcs (tangent to two) form a
+   connected graph, the boundary of the union of the balls inflated by T. It is walked from the
+   crossings of the traced edges (``far_walk``: per arc the first ball met by the sphere rolling
+   on two balls, over grid blocks culled by a rate bound), and every crossing not yet reached by a
+   traced edge is traced inwards. This finds the vertices that no finite edge joins to the rest --
+   the huge spheres above and below nearly flat sets of balls, which step 3 cannot reach -- and the
+   vertex-less edges infinite at both ends. In generic sets every crossing is known already and
+   the walk costs ~2% of the build.
 
 Degenerate input (five or more balls tangent to one empty sphere, as on cubic or FCC lattices):
 tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
@@ -384,6 +395,7 @@ class _Builder:
         self.rmax = float(radii.max())
         # initial slide search radius beyond the start sphere: about one ball spacing
         self.r_guess = 0.5 * self.grid.spacing
+        self.t_far = 1.0e4 * self.grid.r_all  # the far radius (kernels' FAR_FACTOR)
         self.work = {}
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
@@ -723,6 +735,7 @@ def _trace_all(
     # new ones and those whose half-edges are re-opened), so a round does not scan the whole table
     nv_before = len(table.t)
     dirty = np.ones(max(2 * len(table.t), 1024), dtype=bool)
+    far_done = False
     while True:
         if len(dirty) < len(table.t):
             dirty = np.concatenate([dirty, np.ones(max(len(table.t), len(dirty)), dtype=bool)])
@@ -752,7 +765,15 @@ def _trace_all(
         rq, slot = np.nonzero(open_he[busy])
         vq = cand[busy][rq]
         if len(vq) == 0:
-            break
+            if far_done:
+                break
+            # the walk at infinity: vertices that no finite edge joins to the rest
+            far_done = True
+            ids = _far_pass(b, table, edge_rec, open_free)
+            if len(dirty) < len(table.t):
+                dirty = np.concatenate([dirty, np.ones(len(table.t), dtype=bool)])
+            dirty[ids] = True
+            continue
         rounds += 1
         if len(vq) > CHUNK_MIN:
             cls = ((vq * 2654435761) >> 7) % CHUNK_K
@@ -794,6 +815,133 @@ def _trace_all(
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort)
+
+
+def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarray:
+    """Walk the crossings of the far sphere (:func:`K.far_walk`) from those of the traced edges
+    that reach infinity, and trace every crossing inwards. Adds the vertices met (returns the ids
+    of the new ones) and the edges infinite at both ends (to ``open_free``)."""
+    n = b.n
+    er = np.concatenate([x for x in edge_rec if len(x)]) if edge_rec else np.zeros((0, 6), np.int64)
+    er = er[er[:, 4] < 0]
+    free = [np.sort(x, axis=1) for x in open_free if len(x)]
+    if not len(er) and not free:
+        return np.zeros(0, dtype=np.int64)
+    start = np.unique(np.concatenate([np.sort(er[:, :3], axis=1)] + free), axis=0)
+    T = b.t_far
+    tol = 1.0e-9 * b.grid.r_all
+    d = b.device
+
+    def points(tri, tol=tol):
+        m = len(tri)
+        P = wp.zeros(2 * m, dtype=wp.vec3d, device=d)
+        ok = wp.zeros(2 * m, dtype=int, device=d)
+        dr = wp.zeros(2 * m, dtype=wp.float64, device=d)
+        kind = wp.zeros(2 * m, dtype=int, device=d)
+        _launch(K.far_crossings, 2 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
+                wp.array(tri.astype(np.int32), dtype=wp.vec3i, device=d), T, tol, P, ok, dr, kind], d)
+        return P.numpy(), ok.numpy() != 0, dr.numpy(), kind.numpy()
+
+    key = _triple_key(start, n)
+    P, _, dr, kind = points(start, -1.0)
+    # crossings whose edge is traced already: a free edge has both; an edge (v, -1) traced with
+    # parameter direction dir (along the sorted triple) ends at mu -> sign(dir) inf on an open
+    # branch, and enters t > T at mu of sign -dir on an ellipse
+    known = set()
+    for x in free:
+        for kk in _triple_key(x, n):
+            known.add((int(kk), 0))
+            known.add((int(kk), 1))
+    if len(er):
+        ek = _triple_key(er[:, :3], n)
+        row = np.searchsorted(key, ek)
+        is_open = kind[2 * row] == K.TRI_OPEN
+        side = np.where(is_open, er[:, 5] > 0, er[:, 5] < 0).astype(np.int64)
+        known.update(zip(ek.tolist(), side.tolist()))
+    kk_arr = np.array([k for k, _ in known], dtype=np.int64)
+    b.work["far_crossings"] = len(known)
+    # the walk starts from the known crossings (empty: their edges were traced up to them)
+    seen = {}  # (triple key, side) -> row in the lists below
+    rows_t, rows_p, rows_d = [], [], []
+    front = []
+    row_of = {int(kk): i for i, kk in enumerate(key.tolist())}
+    for kk, sd in sorted(known):
+        i = 2 * row_of[kk] + sd
+        seen[(kk, sd)] = len(rows_t)
+        rows_t.append(start[i // 2]); rows_p.append(P[i]); rows_d.append(dr[i])
+        front.append(len(rows_t) - 1)
+    # (ridge pair, third ball) of every known crossing, sorted by pair: walk candidates
+    kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
+    pairs3 = np.concatenate([kt[:, [0, 1]], kt[:, [0, 2]], kt[:, [1, 2]]])
+    thirds = np.concatenate([kt[:, 2], kt[:, 1], kt[:, 0]])
+    pk = pairs3[:, 0] * n + pairs3[:, 1]
+    o = np.argsort(pk, kind="stable")
+    pk_sorted, pth_sorted = pk[o], thirds[o]
+    while front:
+        ft = np.array([rows_t[i] for i in front], dtype=np.int64)
+        fp = np.array([rows_p[i] for i in front])
+        m = len(front)
+        ox = wp.zeros(3 * m, dtype=int, device=d)
+        op = wp.zeros(3 * m, dtype=wp.vec3d, device=d)
+        # candidates: the third balls of the known crossings on the same far circle
+        arc_pair = np.repeat(ft, 3, axis=0)
+        arc_pair = np.take_along_axis(arc_pair, np.tile(np.array([[0, 1], [0, 2], [1, 2]]), (m, 1)), axis=1)
+        ak = arc_pair[:, 0] * n + arc_pair[:, 1]
+        lo_i = np.searchsorted(pk_sorted, ak, side="left")
+        hi_i = np.searchsorted(pk_sorted, ak, side="right")
+        cnt = hi_i - lo_i
+        coff = np.zeros(3 * m + 1, dtype=np.int64)
+        np.cumsum(cnt, out=coff[1:])
+        cidx = pth_sorted[np.repeat(lo_i - coff[:-1], cnt) + np.arange(coff[-1])] if coff[-1] else np.zeros(1, np.int64)
+        _launch(K.far_walk, 3 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
+                                    wp.array(ft.astype(np.int32), dtype=wp.vec3i, device=d),
+                                    wp.array(fp, dtype=wp.vec3d, device=d), T,
+                                    wp.array(coff.astype(np.int32), dtype=int, device=d),
+                                    wp.array(cidx.astype(np.int32), dtype=int, device=d), ox, op], d)
+        x = ox.numpy().astype(np.int64)
+        good = x >= 0
+        k = (np.arange(3 * m) % 3)[good]
+        base = np.repeat(ft, 3, axis=0)[good]
+        keep_cols = np.array([[0, 1], [0, 2], [1, 2]])[k]
+        pair = np.take_along_axis(base, keep_cols, axis=1)
+        nt = np.sort(np.column_stack([pair, x[good]]), axis=1)
+        p1 = op.numpy()[good]
+        front = []
+        if not len(nt):
+            break
+        side = wp.zeros(len(nt), dtype=int, device=d)
+        _launch(K.far_side, len(nt), [b.wc, b.wr, wp.array(nt.astype(np.int32), dtype=wp.vec3i, device=d),
+                                      wp.array(p1, dtype=wp.vec3d, device=d), side], d)
+        nk = _triple_key(nt, n) * 2 + side.numpy()
+        nk, first = np.unique(nk, return_index=True)
+        fresh = np.array([(int(kk // 2), int(kk % 2)) not in seen for kk in nk], dtype=bool)
+        if not fresh.any():
+            break
+        nt, nk = nt[first[fresh]], nk[fresh]
+        P, ok, dr, _ = points(nt)
+        sd = (nk % 2).astype(np.int64)
+        for i in range(len(nt)):
+            j = 2 * i + int(sd[i])
+            if not ok[j]:
+                continue  # round-off disagreement at a degenerate crossing: not walked further
+            seen[(int(nk[i] // 2), int(sd[i]))] = len(rows_t)
+            rows_t.append(nt[i]); rows_p.append(P[j]); rows_d.append(dr[j])
+            front.append(len(rows_t) - 1)
+    b.work["far_crossings"] = len(rows_t)
+    todo = [i for i, kk in enumerate(seen) if kk not in known]
+    if not todo:
+        return np.zeros(0, dtype=np.int64)
+    ft = np.array([rows_t[i] for i in todo], dtype=np.int64)
+    e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), np.array([rows_p[i] for i in todo]),
+                         np.full(len(ft), T), np.array([rows_d[i] for i in todo]))
+    hit = e >= 0
+    q = np.column_stack([ft[hit], e[hit]])
+    qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
+    ids, is_new = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
+    b.work["far_traced"] = len(ft)
+    b.work["far_new_vertices"] = int(is_new.sum())
+    open_free.append(ft[~hit & ((f & 8) == 0)])
+    return np.unique(ids[is_new])
 
 
 def _merge_degenerate(table: _VertexTable, n: int):
