@@ -669,6 +669,7 @@ def trace_edge(
     excl: int,
     r_all: wp.float64,
     r_guess: wp.float64,
+    D_hint: wp.float64,
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
@@ -718,6 +719,10 @@ def trace_edge(
     D = wp.float64(0.5) * (r_guess + rmax) + wp.float64(0.25) * wp.max(t0, zero)
     if tri.kind == TRI_ELLIPSE:
         D = wp.min(full, D / wp.max(tri.at, tri.mu_ax))
+    if D_hint > zero:
+        D = D_hint  # the expected end (a diagram update): one segment covers the whole arc
+        if tri.kind == TRI_ELLIPSE:
+            D = wp.min(full, D)
     big_r = wp.float64(4.0) * (r_guess + rmax)
     if t0 > big_r:
         D = descent_cap(tri, s0, dir, zero, t0, D, big_r)  # a big sphere descending: see below
@@ -1244,6 +1249,8 @@ def trace_from(
     start_t: wp.array(dtype=wp.float64),
     dir_in: wp.array(dtype=wp.float64),
     r_guess: wp.float64,
+    hint_p: wp.array(dtype=wp.vec3d),
+    hint_t: wp.array(dtype=wp.float64),
     out_e: wp.array(dtype=int),
     out_p: wp.array(dtype=wp.vec3d),
     out_t: wp.array(dtype=wp.float64),
@@ -1253,7 +1260,9 @@ def trace_from(
     """Trace the edge ``triples[i]`` from the tangent sphere (start_p, start_t) to the next vertex.
 
     Direction: away from ball ``excl[i]`` (the fourth ball of the start vertex) when it is >= 0,
-    else ``dir_in[i]`` (+1 or -1 along the curve parameter).
+    else ``dir_in[i]`` (+1 or -1 along the curve parameter). ``hint_p/hint_t[i]``: the sphere
+    where the arc is expected to end (``hint_t = F64_INF``: none); it only sets the first segment,
+    the search stays certified.
     out_flags bits: 1 degenerate (another ball tangent at the found point), 2 open trisector,
     4 ellipse trisector, 8 no trisector, 16 traced towards decreasing parameter, 32 an ellipse
     arc that reached the far radius (an unbounded end, as on an open branch).
@@ -1284,7 +1293,20 @@ def trace_from(
             dir = wp.float64(1.0)
         else:
             dir = wp.float64(-1.0)
-    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess)
+    # an expected end point (hint_t < inf): its curve parameter bounds the first segment
+    D_hint = wp.float64(-1.0)
+    if hint_t[i] < F64_INF:
+        th = hint_t[i]
+        sh = trisector_param(tri, th, wp.dot(hint_p[i] - tri.o, tri.nh))
+        dh = dir * (sh - s0)
+        if tri.kind == TRI_ELLIPSE:
+            dh = dh - TWO_PI * wp.floor(dh / TWO_PI)
+        sc = wp.float64(1.0)
+        if tri.kind == TRI_OPEN:
+            sc = tri.scale + wp.abs(s0)
+        if dh > wp.float64(1.0e-7) * sc:
+            D_hint = dh * wp.float64(1.0 + 1.0e-6) + wp.float64(1.0e-9) * sc
+    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess, D_hint)
     out_work[i] = wp.vec2i(res.nsolve, res.niter)
     flags = int(2)
     if tri.kind == TRI_ELLIPSE:
@@ -1337,6 +1359,7 @@ def canonicalize_vertices(
     quads: wp.array(dtype=wp.vec4i),
     p_in: wp.array(dtype=wp.vec3d),
     t_in: wp.array(dtype=wp.float64),
+    jump_tol: wp.float64,
     quads_out: wp.array(dtype=wp.vec4i),
     root_out: wp.array(dtype=int),
     p_out: wp.array(dtype=wp.vec3d),
@@ -1344,7 +1367,9 @@ def canonicalize_vertices(
 ):
     """Sort each quadruple and recompute its tangent sphere from one canonical system, so that a
     vertex found along different edges has bitwise-identical coordinates; root_out is 0 for the
-    root of smaller t (ties: smaller mu) of the canonical system, else 1."""
+    root of smaller t (ties: smaller mu) of the canonical system, else 1 (-1: none). The root
+    nearest the given sphere is taken, and only within ``jump_tol`` x (scale + |t|) of it: a polish
+    (1e-6) for traced vertices, a re-solve (larger) for the vertices of moved balls."""
     i = wp.tid()
     q = sort4(quads[i])
     quads_out[i] = q
@@ -1415,7 +1440,7 @@ def canonicalize_vertices(
         # the choice depends only on the sorted quadruple, so it is canonical
         # a polish, never a jump: in degenerate (cospherical) input a singular system's "root" can
         # be another sphere of a one-parameter family
-        if wp.length(pq - p) + wp.abs(tt - t) > wp.float64(1.0e-6) * (tri.scale + wp.abs(t)):
+        if wp.length(pq - p) + wp.abs(tt - t) > jump_tol * (tri.scale + wp.abs(t)):
             continue
         if res < best_res:
             best_res = res

@@ -408,9 +408,12 @@ class _Builder:
     def common(self):
         return [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax, self.grid.r_all]
 
-    def trace(self, triples, excl, p, t, dirs):
+    def trace(self, triples, excl, p, t, dirs, hint_p=None, hint_t=None):
         m = len(triples)
         d = self.device
+        if hint_t is None:
+            hint_p = np.zeros((m, 3))
+            hint_t = np.full(m, 1.0e300)
         out_e = wp.zeros(m, dtype=int, device=d)
         out_p = wp.zeros(m, dtype=wp.vec3d, device=d)
         out_t = wp.zeros(m, dtype=wp.float64, device=d)
@@ -428,6 +431,8 @@ class _Builder:
                     wp.array(t, dtype=wp.float64, device=d),
                     wp.array(dirs, dtype=wp.float64, device=d),
                     self.r_guess,
+                    wp.array(hint_p, dtype=wp.vec3d, device=d),
+                    wp.array(hint_t, dtype=wp.float64, device=d),
                     out_e,
                     out_p,
                     out_t,
@@ -442,7 +447,7 @@ class _Builder:
             self.last_work = w
         return out_e.numpy().astype(np.int64), out_p.numpy(), out_t.numpy(), out_f.numpy()
 
-    def canonical(self, quads, p, t):
+    def canonical(self, quads, p, t, jump_tol=1.0e-6):
         m = len(quads)
         d = self.device
         qo = wp.zeros(m, dtype=wp.vec4i, device=d)
@@ -459,6 +464,7 @@ class _Builder:
                     wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
                     wp.array(p, dtype=wp.vec3d, device=d),
                     wp.array(t, dtype=wp.float64, device=d),
+                    float(jump_tol),
                     qo,
                     ro,
                     po,
@@ -698,6 +704,11 @@ def _trace_all(
         table.queued[prior_ids] = pqueued
         if skip_hint is not None:
             table.queued[prior_ids[skip_hint[0]], skip_hint[1]] = True
+            # the traced partner half-edge is expected to end at the skipped one's vertex
+            hint_end = np.full((len(table.t), 4), -1, dtype=np.int64)
+            hint_slot = np.zeros((len(table.t), 4), dtype=np.int64)
+            hint_end[prior_ids[skip_hint[2]], skip_hint[3]] = prior_ids[skip_hint[0]]
+            hint_slot[prior_ids[skip_hint[2]], skip_hint[3]] = skip_hint[1]
         if kept_edges is not None and len(kept_edges):
             ke = kept_edges.copy()
             ke[:, 3] = prior_ids[ke[:, 3]]
@@ -787,7 +798,14 @@ def _trace_all(
         keep[np.arange(len(vq)), slot] = False
         triples = quads[keep].reshape(-1, 3)
         excl = quads[np.arange(len(vq)), slot]
-        e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)))
+        hp = ht = None
+        if skip_hint is not None:
+            he_end = np.full(len(vq), -1, dtype=np.int64)
+            inr = vq < len(hint_end)
+            he_end[inr] = hint_end[vq[inr], slot[inr]]
+            hp = table.p[np.maximum(he_end, 0)]
+            ht = np.where(he_end >= 0, table.t[np.maximum(he_end, 0)], 1.0e300)
+        e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
         hit = e >= 0
         q = np.column_stack([triples[hit], e[hit]])
         qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
@@ -798,16 +816,22 @@ def _trace_all(
         w = np.full(len(vq), -1, dtype=np.int64)
         w[hit] = ids
         edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
-        if skip_hint is not None and rounds == 1:
-            # a skipped half-edge is traced after all unless the trace from its partner reached it
-            fkey = vq * 4 + slot
-            o = np.argsort(fkey)
-            hk = prior_ids[skip_hint[2]] * 4 + skip_hint[3]
-            pos = np.minimum(np.searchsorted(fkey[o], hk), len(o) - 1)
-            found = fkey[o][pos] == hk
-            reached = np.where(found, w[o][pos], -1) == prior_ids[skip_hint[0]]
-            table.queued[prior_ids[skip_hint[0][~reached]], skip_hint[1][~reached]] = False
-            dirty[prior_ids[skip_hint[0][~reached]]] = True
+        if skip_hint is not None:
+            # a skipped half-edge is traced after all unless the trace from its partner reaches
+            # it; a partner reached by another vertex's trace (so not traced itself) does not
+            sel = np.nonzero(he_end >= 0)[0]
+            bad = sel[w[sel] != he_end[sel]]
+            reopen_v, reopen_s = he_end[bad], hint_slot[vq[bad], slot[bad]]
+            hint_end[vq[sel], slot[sel]] = -1
+            inr = ids < len(hint_end)
+            ai, asl, src = ids[inr], eslot[inr], vq[hit][inr]
+            arr = hint_end[ai, asl]
+            m_arr = (arr >= 0) & (arr != src)
+            reopen_v = np.concatenate([reopen_v, arr[m_arr]])
+            reopen_s = np.concatenate([reopen_s, hint_slot[ai[m_arr], asl[m_arr]]])
+            hint_end[ai[arr >= 0], asl[arr >= 0]] = -1
+            table.queued[reopen_v, reopen_s] = False
+            dirty[reopen_v] = True
     b.rounds = rounds
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
@@ -1193,8 +1217,10 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     b = _Builder(c, r, d.device)
     hid = b.hidden_by >= 0
     quads = d.vertex_balls[~hid[d.vertex_balls].any(axis=1)]
+    # re-solve each old vertex at the new positions: the root nearest the old sphere (a jump of up
+    # to the triple's scale; the emptiness test below rejects what is no longer a vertex)
     pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[~hid[d.vertex_balls].any(axis=1)],
-                                    d.vertex_radii[~hid[d.vertex_balls].any(axis=1)])
+                                    d.vertex_radii[~hid[d.vertex_balls].any(axis=1)], jump_tol=1.0)
     V = len(pq)
     entered = wp.zeros(V, dtype=int, device=b.device)
     _launch(
