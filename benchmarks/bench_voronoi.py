@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BALLS = ROOT.parent / "shared" / "data" / "balls"
 
 
-def one_case(spec: str, device: str, repeat: int) -> dict:
+def one_case(spec: str, device: str, repeat: int, threads: int = 1) -> dict:
     import resource
 
     import numpy as np
@@ -38,11 +38,11 @@ def one_case(spec: str, device: str, repeat: int) -> dict:
         c, r = random_balls(int(spec.split(":")[1]), seed=0)
     else:
         c, r = read_balls(spec)
-    voronoi.build(c[:64], r[:64], device=device)  # compile / load kernels
+    voronoi.build(c[:64], r[:64], device=device, threads=threads)  # compile / load kernels
     best = None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        d = voronoi.build(c, r, device=device)
+        d = voronoi.build(c, r, device=device, threads=threads)
         dt = time.perf_counter() - t0
         best = dt if best is None else min(best, dt)
     out = {"balls": len(r), "vertices": len(d.vertex_radii), "seconds": best}
@@ -54,7 +54,7 @@ def one_case(spec: str, device: str, repeat: int) -> dict:
         d2 = d.update(c + step)
         out["update_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        d3 = voronoi.build(c + step, r, device=device)
+        d3 = voronoi.build(c + step, r, device=device, threads=threads)
         out["rebuild_seconds"] = time.perf_counter() - t0
         out["update_equals_build"] = bool(
             np.array_equal(d2.vertex_balls, d3.vertex_balls) and np.array_equal(d2.faces, d3.faces)
@@ -68,13 +68,15 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="CPU threads for the tracing kernels (the issue's targets are for one)")
     ap.add_argument("--no-files", action="store_true", help="skip the ball files of ../shared/data/balls")
     ap.add_argument("--no-update", action="store_true")
     ap.add_argument("--json", help="also write the rows as JSON here")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case:
-        print(json.dumps(one_case(a.case, a.device, a.repeat)))
+        print(json.dumps(one_case(a.case, a.device, a.repeat, a.threads)))
         return 0
     cases = [f"random:{n}" for n in a.sizes]
     if not a.no_files and BALLS.is_dir():
@@ -83,11 +85,12 @@ def main() -> int:
         cases.append("update:10000")
     env = dict(os.environ, OMP_NUM_THREADS="1")
     rows = []
-    print(f"device {a.device}; one process per case (peak RSS of that process)")
+    print(f"device {a.device}, {a.threads} thread(s); one process per case (peak RSS of that process)")
     print(f"{'case':34s} {'balls':>8s} {'vertices':>9s} {'seconds':>9s} {'vertices/s':>11s} {'peak MB':>8s}")
     for spec in cases:
         r = subprocess.run(
-            [sys.executable, __file__, "--case", spec, "--device", a.device, "--repeat", str(a.repeat)],
+            [sys.executable, __file__, "--case", spec, "--device", a.device, "--repeat", str(a.repeat),
+             "--threads", str(a.threads)],
             capture_output=True, text=True, env=env,
         )
         if r.returncode != 0:

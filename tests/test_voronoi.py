@@ -364,3 +364,19 @@ def test_thin_slabs_match_brute_force():
                 assert np.abs(g[list(k)]).max() < 1e-9 * (1 + abs(d.vertex_radii[i]))
                 assert np.delete(g, list(k)).min() > -1e-9 * (1 + abs(d.vertex_radii[i]))
         assert _four_edge_ends(d)
+
+
+def test_threads_give_the_same_diagram(monkeypatch):
+    # the tracing launches split over threads (forced here with a small split size)
+    monkeypatch.setattr(voronoi, "_SPLIT_MIN", 64)
+    rng = np.random.default_rng(5)
+    c, r = random_set(rng, 1500, "overlapping")
+    d1 = voronoi.build(c, r, threads=1)
+    d3 = voronoi.build(c, r, threads=3)
+    assert d3.threads == 3
+    for a in ("vertex_balls", "vertex_centers", "vertex_radii", "edge_balls", "edge_vertices", "neighbor_indices"):
+        assert np.array_equal(getattr(d1, a), getattr(d3, a)), a
+    u = d3.update(c + rng.normal(scale=0.01, size=c.shape))
+    assert np.array_equal(u.faces, voronoi.build(u.centers, r, threads=1).faces)
+    with pytest.raises(ValueError, match="threads"):
+        voronoi.build(c, r, threads=0)

@@ -59,6 +59,7 @@ edge or a vertex of zero area (the diagonal pairs of a cubic lattice) are neighb
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -144,6 +145,7 @@ class Diagram:
         closed_edges: triples whose whole trisector ellipse is an edge with no vertex, (C, 3).
         neighbor_offsets, neighbor_indices: CSR neighbour lists (``neighbors(i)``), sorted.
         seconds: wall time of the build [s].
+        threads: CPU threads the kernels used (kept for ``update`` and ``insert``).
     """
 
     centers: np.ndarray
@@ -164,6 +166,7 @@ class Diagram:
     seconds: float = 0.0
     device: str = "cpu"
     stats: dict = field(default_factory=dict)
+    threads: int = 1
 
     # -- queries ------------------------------------------------------------------------------
     @property
@@ -383,8 +386,45 @@ def _launch(kernel, dim, inputs, device):
     wp.launch(kernel, dim=dim, inputs=inputs, device=device)
 
 
+#: launches smaller than this run on one thread
+_SPLIT_MIN = 1024
+_pool = None
+
+
+def _map_parts(run, m: int, threads: int) -> list:
+    """``run(slice)`` over ``threads`` contiguous parts of range(m), in order. Warp's CPU
+    launches release the GIL, so the parts run in parallel; results are independent of the split."""
+    global _pool
+    k = max(1, min(threads, m // _SPLIT_MIN))
+    if k == 1:
+        return [run(slice(0, m))]
+    if _pool is None or _pool._max_workers < k:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _pool = ThreadPoolExecutor(max_workers=k)
+    bounds = np.linspace(0, m, k + 1).astype(int)
+    return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]))
+
+
+def _resolve_threads(threads, device: str) -> int:
+    """CPU worker threads for the kernels: ``threads``, else ``VDSWARP_THREADS``, else the CPUs
+    this process may use; 1 on a GPU."""
+    if device != "cpu":
+        return 1
+    if threads is None:
+        env = os.environ.get("VDSWARP_THREADS", "")
+        if env.strip():
+            threads = int(env)
+        else:
+            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if int(threads) < 1:
+        raise ValueError(f"threads must be >= 1, got {threads!r}")
+    return int(threads)
+
+
 class _Builder:
-    def __init__(self, centers, radii, device, active=None):
+    def __init__(self, centers, radii, device, active=None, threads=1):
+        self.threads = threads
         self.c = centers
         self.r = radii
         self.n = len(radii)
@@ -414,65 +454,60 @@ class _Builder:
         if hint_t is None:
             hint_p = np.zeros((m, 3))
             hint_t = np.full(m, 1.0e300)
-        out_e = wp.zeros(m, dtype=int, device=d)
-        out_p = wp.zeros(m, dtype=wp.vec3d, device=d)
-        out_t = wp.zeros(m, dtype=wp.float64, device=d)
-        out_f = wp.zeros(m, dtype=int, device=d)
-        out_w = wp.zeros(m, dtype=wp.vec2i, device=d)
-        if m:
+        if m == 0:
+            self.last_work = np.zeros((0, 2), dtype=np.int32)
+            return (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int32))
+
+        def run(sl):
+            k = sl.stop - sl.start
+            outs = [wp.zeros(k, dtype=int, device=d), wp.zeros(k, dtype=wp.vec3d, device=d),
+                    wp.zeros(k, dtype=wp.float64, device=d), wp.zeros(k, dtype=int, device=d),
+                    wp.zeros(k, dtype=wp.vec2i, device=d)]
             _launch(
                 K.trace_from,
-                m,
+                k,
                 self.common()
                 + [
-                    wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d),
-                    wp.array(excl.astype(np.int32), dtype=int, device=d),
-                    wp.array(p, dtype=wp.vec3d, device=d),
-                    wp.array(t, dtype=wp.float64, device=d),
-                    wp.array(dirs, dtype=wp.float64, device=d),
+                    wp.array(triples[sl].astype(np.int32), dtype=wp.vec3i, device=d),
+                    wp.array(excl[sl].astype(np.int32), dtype=int, device=d),
+                    wp.array(p[sl], dtype=wp.vec3d, device=d),
+                    wp.array(t[sl], dtype=wp.float64, device=d),
+                    wp.array(dirs[sl], dtype=wp.float64, device=d),
                     self.r_guess,
-                    wp.array(hint_p, dtype=wp.vec3d, device=d),
-                    wp.array(hint_t, dtype=wp.float64, device=d),
-                    out_e,
-                    out_p,
-                    out_t,
-                    out_f,
-                    out_w,
-                ],
+                    wp.array(hint_p[sl], dtype=wp.vec3d, device=d),
+                    wp.array(hint_t[sl], dtype=wp.float64, device=d),
+                ]
+                + outs,
                 d,
             )
-            w = out_w.numpy()
-            self.work["solves"] = self.work.get("solves", 0) + int(w[:, 0].sum())
-            self.work["traces"] = self.work.get("traces", 0) + m
-            self.last_work = w
-        return out_e.numpy().astype(np.int64), out_p.numpy(), out_t.numpy(), out_f.numpy()
+            return [o.numpy() for o in outs]
+
+        parts = _map_parts(run, m, self.threads)
+        e, pp, tt, f, w = (np.concatenate([q[i] for q in parts]) for i in range(5))
+        self.work["solves"] = self.work.get("solves", 0) + int(w[:, 0].sum())
+        self.work["traces"] = self.work.get("traces", 0) + m
+        self.last_work = w
+        return e.astype(np.int64), pp, tt, f
 
     def canonical(self, quads, p, t, jump_tol=1.0e-6):
         m = len(quads)
         d = self.device
-        qo = wp.zeros(m, dtype=wp.vec4i, device=d)
-        ro = wp.zeros(m, dtype=int, device=d)
-        po = wp.zeros(m, dtype=wp.vec3d, device=d)
-        to = wp.zeros(m, dtype=wp.float64, device=d)
-        if m:
-            _launch(
-                K.canonicalize_vertices,
-                m,
-                [
-                    self.wc,
-                    self.wr,
-                    wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
-                    wp.array(p, dtype=wp.vec3d, device=d),
-                    wp.array(t, dtype=wp.float64, device=d),
-                    float(jump_tol),
-                    qo,
-                    ro,
-                    po,
-                    to,
-                ],
-                d,
-            )
-        return qo.numpy().astype(np.int64), ro.numpy().astype(np.int64), po.numpy(), to.numpy()
+        if m == 0:
+            return np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
+
+        def run(sl):
+            k = sl.stop - sl.start
+            outs = [wp.zeros(k, dtype=wp.vec4i, device=d), wp.zeros(k, dtype=int, device=d),
+                    wp.zeros(k, dtype=wp.vec3d, device=d), wp.zeros(k, dtype=wp.float64, device=d)]
+            _launch(K.canonicalize_vertices, k,
+                    [self.wc, self.wr, wp.array(quads[sl].astype(np.int32), dtype=wp.vec4i, device=d),
+                     wp.array(p[sl], dtype=wp.vec3d, device=d), wp.array(t[sl], dtype=wp.float64, device=d),
+                     float(jump_tol)] + outs, d)
+            return [o.numpy() for o in outs]
+
+        parts = _map_parts(run, m, self.threads)
+        qo, ro, po, to = (np.concatenate([q[i] for q in parts]) for i in range(4))
+        return qo.astype(np.int64), ro.astype(np.int64), po, to
 
     # -- seeds ---------------------------------------------------------------------------------
     def seeds(self, seed_ids=None):
@@ -502,13 +537,16 @@ class _Builder:
         return seed_pairs, triples, p, t
 
 
-def build(centers, radii, *, device: str | None = "cpu") -> Diagram:
+def build(centers, radii, *, device: str | None = "cpu", threads: int | None = None) -> Diagram:
     """Build the Voronoi diagram of balls.
 
     Args:
         centers: ball centres [length], shape (n, 3).
         radii: ball radii [length], shape (n,), >= 0.
         device: Warp device for the kernels ("cpu" by default; "cuda:0" when available).
+        threads: CPU threads for the tracing kernels (None: ``VDSWARP_THREADS`` or all the CPUs
+            this process may use). The diagram does not depend on it. Kept by the diagram for
+            ``update`` and ``insert``.
 
     Returns:
         The :class:`Diagram`.
@@ -519,14 +557,16 @@ def build(centers, radii, *, device: str | None = "cpu") -> Diagram:
     n = len(r)
     if n == 0:
         return _finish_empty(c, r, t_start, device)
+    threads = _resolve_threads(threads, device)
     # work on the balls sorted along the grid (cache locality), report in the caller's order
     perm = _spatial_order(c)
-    b = _Builder(c[perm], r[perm], device)
+    b = _Builder(c[perm], r[perm], device, threads=threads)
     seed_pairs, triples, p, t = b.seeds()
     identity = bool((perm == np.arange(n)).all())
     d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
     if not identity:
         d = _unpermute(d, perm, c, r)
+    d.threads = threads
     d.seconds = time.perf_counter() - t_start
     return d
 
@@ -1121,6 +1161,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         neighbor_indices=nidx,
         seconds=time.perf_counter() - t_start,
         device=b.device,
+        threads=b.threads,
     )
     d.stats = {"rounds": getattr(b, "rounds", 0), **b.work}
     return d
@@ -1163,8 +1204,8 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
     if len(nr) == 0:
         return d
     if n0 == 0 or len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
-        return build(c, r, device=d.device)
-    b = _Builder(c, r, d.device)
+        return build(c, r, device=d.device, threads=d.threads)
+    b = _Builder(c, r, d.device, threads=d.threads)
     hid = b.hidden_by >= 0
     V = len(d.vertex_radii)
     entered = wp.zeros(V, dtype=int, device=b.device)
@@ -1213,8 +1254,8 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
         raise ValueError(f"update: new_centers has shape {c.shape}, the diagram has {d.centers.shape}")
     t_start = time.perf_counter()
     if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
-        return build(c, r, device=d.device)
-    b = _Builder(c, r, d.device)
+        return build(c, r, device=d.device, threads=d.threads)
+    b = _Builder(c, r, d.device, threads=d.threads)
     hid = b.hidden_by >= 0
     quads = d.vertex_balls[~hid[d.vertex_balls].any(axis=1)]
     # re-solve each old vertex at the new positions: the root nearest the old sphere (a jump of up
