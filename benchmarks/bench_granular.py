@@ -1,7 +1,7 @@
 """Seconds per granular step and the phase breakdown for the cylinder scene at 156, 2,000, 10,000 balls.
 
 Run: ``python benchmarks/bench_granular.py --device cpu [--sizes 156 2000 10000] [--steps 5]
-[--contacts diagram|grid] [--diagram-update]``. Each size settles for ``--warmup`` steps first (not timed: the balls
+[--contacts diagram|grid] [--diagram update|build]``. Each size settles for ``--warmup`` steps first (not timed: the balls
 start apart, contacts appear once they land), then times ``--steps`` steps and prints a table.
 """
 
@@ -21,8 +21,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--warmup", type=int, default=8)
     p.add_argument("--contacts", choices=("diagram", "grid"), default="diagram")
-    p.add_argument("--diagram-update", action="store_true",
-                   help="repair the previous diagram (Diagram.update) instead of rebuilding it")
+    p.add_argument("--diagram", choices=("update", "build"), default="update",
+                   help="repair the previous diagram (Diagram.update, the default) or rebuild it")
     a = p.parse_args(argv)
     phases = ("sph", "to_host", "diagram", "resolve", "walls", "to_device")
     print("| balls | contacts | s/step | " + " | ".join(phases) + " | contacts/step |")
@@ -30,7 +30,7 @@ def main(argv=None):
     for n in a.sizes:
         ns = argparse.Namespace(balls=n, r_max=0.004, ratio=2.0, seed=0, device=a.device)
         sc = cylinder.build(ns)
-        params = {**sc.granular.__dict__, "contacts": a.contacts, "diagram_update": a.diagram_update}
+        params = {**sc.granular.__dict__, "contacts": a.contacts, "diagram_update": a.diagram == "update"}
         solver = GranularSolver(sc.model, GranularParams(**params))
         for _ in range(a.warmup):
             solver.step(sc.state, sc.dt)
