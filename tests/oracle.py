@@ -106,3 +106,45 @@ def brute_vertices(c, r, tol=1e-9, _scaled=False):
     qq, pp, tt = q[rows[keep]], P[keep], T[keep]
     order = np.lexsort((tt, qq[:, 3], qq[:, 2], qq[:, 1], qq[:, 0]))
     return qq[order], pp[order], tt[order]
+
+
+def closed_edges_by_sampling(c, r, samples=256, tol=1e-9):
+    """Triples whose whole trisector ellipse is an edge with no vertex: every sampled sphere of the
+    ellipse is empty and no vertex has the triple (given the vertex quadruples from
+    :func:`brute_vertices`). Sorted list of tuples."""
+    c = np.asarray(c, float)
+    r = np.asarray(r, float)
+    vis = np.nonzero(~hidden_mask(c, r))[0]
+    q, _, _ = brute_vertices(c, r)
+    with_vertex = {t for row in q for t in itertools.combinations(sorted(row.tolist()), 3)}
+    th = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    out = []
+    for T in itertools.combinations(vis.tolist(), 3):
+        A, B, C = c[list(T)]
+        ra, rb, rc = r[list(T)]
+        Bp, Cp = B - A, C - A
+        nrm = np.cross(Bp, Cp)
+        nn = nrm @ nrm
+        BB, CC, BC = Bp @ Bp, Cp @ Cp, Bp @ Cp
+        if nn <= 1e-20 * BB * CC:
+            continue
+        hB, hC = 0.5 * (BB - rb**2 + ra**2), 0.5 * (CC - rc**2 + ra**2)
+        dB, dC = rb - ra, rc - ra
+        q0 = ((CC * hB - BC * hC) * Bp + (BB * hC - BC * hB) * Cp) / nn
+        q1 = (-(CC * dB - BC * dC) * Bp - (BB * dC - BC * dB) * Cp) / nn
+        al, be, ga = 1.0 - q1 @ q1, ra - q0 @ q1, ra**2 - q0 @ q0
+        if al >= 0.0 or ga - be * be / al <= 0.0:
+            continue  # an open branch (or no curve)
+        gmax = ga - be * be / al
+        tc, at = -be / al, np.sqrt(gmax / -al)
+        if tc - at < -min(ra, rb, rc):
+            continue
+        t = tc + at * np.cos(th)
+        P = A + q0 + t[:, None] * q1 + (np.sqrt(gmax) * np.sin(th))[:, None] * (nrm / np.sqrt(nn))
+        oth = np.array([i for i in vis if i not in T], dtype=int)
+        if len(oth) == 0 or T in with_vertex:
+            continue
+        g = np.linalg.norm(c[oth][None] - P[:, None], axis=2) - r[oth][None] - t[:, None]
+        if g.min() > tol:
+            out.append(tuple(T))
+    return sorted(out)

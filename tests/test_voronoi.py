@@ -380,3 +380,21 @@ def test_threads_give_the_same_diagram(monkeypatch):
     assert np.array_equal(u.faces, voronoi.build(u.centers, r, threads=1).faces)
     with pytest.raises(ValueError, match="threads"):
         voronoi.build(c, r, threads=0)
+
+
+def test_closed_edges_match_sampling_oracle():
+    # dense overlapping sets have whole trisector ellipses that meet no fourth ball: closed,
+    # vertex-less edges, found only by seeds; compared with an oracle that samples every ellipse
+    from oracle import closed_edges_by_sampling
+
+    rng = np.random.default_rng(4)
+    total = 0
+    for _ in range(40):
+        n = int(rng.integers(5, 25))
+        side = 0.4 * (n / 0.125) ** (1 / 3)
+        c, r = rng.uniform(0, side, (n, 3)), rng.uniform(0.5, 1.5, n)
+        d = voronoi.build(c, r)
+        want = closed_edges_by_sampling(c, r)
+        assert sorted(map(tuple, d.closed_edges.tolist())) == want
+        total += len(want)
+    assert total >= 10  # the sets do have closed edges
