@@ -651,6 +651,100 @@ def descent_cap(
     return Dc
 
 
+@wp.struct
+class RootSearch:
+    """The first root found so far along a traced arc (parameter distance best from the start)."""
+
+    best: wp.float64
+    second: wp.float64
+    e: int
+    t: wp.float64
+    mu: wp.float64
+    nsolve: int
+
+
+@wp.func
+def arc_candidate(
+    E: wp.vec3d, re: wp.float64, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d, ra: wp.float64, rb: wp.float64,
+    rc: wp.float64, tcap: wp.float64, S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d,
+    big0: bool, big1: bool, big2: bool, big3: bool, M0: wp.mat44d, M1: wp.mat44d, M2: wp.mat44d,
+    M3: wp.mat44d, D0: wp.vec4d, D1: wp.vec4d, D2: wp.vec4d, D3: wp.vec4d,
+) -> bool:
+    """Can ball (E, re) enter a sphere of the segment's pieces? (see :func:`trace_edge`)"""
+    two = wp.float64(2.0)
+    dA = E - A
+    lA = ra + re + two * tcap
+    dB = E - B
+    lB = rb + re + two * tcap
+    dC = E - C
+    lC = rc + re + two * tcap
+    if wp.dot(dA, dA) < lA * lA and wp.dot(dB, dB) < lB * lB and wp.dot(dC, dC) < lC * lC:
+        return ((in_ball(S0, E, re) and (not big0 or corner_in(M0, D0, E, re)))
+                or (in_ball(S1, E, re) and (not big1 or corner_in(M1, D1, E, re)))
+                or (in_ball(S2, E, re) and (not big2 or corner_in(M2, D2, E, re)))
+                or (in_ball(S3, E, re) and (not big3 or corner_in(M3, D3, E, re))))
+    return False
+
+
+@wp.func
+def offer_roots(
+    rs: RootSearch, tri: Trisector, A: wp.vec3d, ra: wp.float64, E: wp.vec3d, re: wp.float64, e: int,
+    rmin3: wp.float64, excl: int, s0: wp.float64, dir: wp.float64, sc: wp.float64, eps_s: wp.float64,
+    t_far: wp.float64,
+) -> RootSearch:
+    """Solve ball e against the trisector and keep its first admissible root ahead of the start."""
+    zero = wp.float64(0.0)
+    full = TWO_PI
+    out = rs
+    roots = tangent_to_fourth(tri, A, ra, E, re)
+    out.nsolve = out.nsolve + 1
+    rmin4 = wp.min(rmin3, re)
+    for w in range(2):
+        tr = roots[2 * w]
+        if tr == F64_INF:
+            continue
+        if not root_admissible(tri, tr, rmin4):
+            continue
+        mr = roots[2 * w + 1]
+        # drop roots that round-off made meaningless (near-singular systems)
+        pr = trisector_point(tri, tr, mr)
+        tol_r = wp.float64(1.0e-7) * (tri.scale + wp.abs(tr))
+        if wp.abs(wp.length(pr - E) - re - tr) > tol_r or wp.abs(wp.length(pr - A) - ra - tr) > tol_r:
+            continue
+        s = trisector_param(tri, tr, mr)
+        dl = dir * (s - s0)
+        if tri.kind == TRI_ELLIPSE:
+            dl = dl - full * wp.floor(dl / full)
+            if dl > full - eps_s * sc:
+                dl = dl - full
+        if e == excl and wp.abs(dl) <= wp.float64(1.0e-7) * sc:
+            if tri.kind == TRI_ELLIPSE:
+                dl = full
+            else:
+                continue
+        if dl < -eps_s * sc:
+            continue
+        if dl <= eps_s * sc:
+            # tangent at the start too (degenerate): counts only if it enters
+            ue = wp.normalize(pr - E)
+            ua = wp.normalize(pr - A)
+            tg = trisector_tangent(tri, tr, mr) * dir
+            if wp.dot(ue - ua, tg) >= zero:
+                continue
+            dl = zero
+        if tr > t_far:
+            continue  # beyond the far radius: at infinity
+        if dl < out.best:
+            out.second = out.best
+            out.best = dl
+            out.e = e
+            out.t = tr
+            out.mu = mr
+        elif dl < out.second:
+            out.second = dl
+    return out
+
+
 @wp.func
 def trace_edge(
     g: BallGrid,
@@ -734,11 +828,13 @@ def trace_edge(
     D_lo = zero
     t_lo = t0
     mu_lo = mu0
-    best = F64_INF
-    second = F64_INF
-    best_e = int(-1)
-    best_t = zero
-    best_mu = zero
+    rs = RootSearch()
+    rs.best = F64_INF
+    rs.second = F64_INF
+    rs.e = -1
+    rs.t = zero
+    rs.mu = zero
+    rs.nsolve = 0
     for _it in range(80):
         res.niter = res.niter + 1
         send = s0 + dir * D
@@ -854,17 +950,8 @@ def trace_edge(
                         re = radii[e]
                         cand = False
                         if in_arc:
-                            dA = E - A
-                            lA = ra + re + two * tcap
-                            dB = E - B
-                            lB = rb + re + two * tcap
-                            dC = E - C
-                            lC = rc + re + two * tcap
-                            if wp.dot(dA, dA) < lA * lA and wp.dot(dB, dB) < lB * lB and wp.dot(dC, dC) < lC * lC:
-                                cand = ((in_ball(S0, E, re) and (not big0 or corner_in(M0, D0, E, re)))
-                                        or (in_ball(S1, E, re) and (not big1 or corner_in(M1, D1, E, re)))
-                                        or (in_ball(S2, E, re) and (not big2 or corner_in(M2, D2, E, re)))
-                                        or (in_ball(S3, E, re) and (not big3 or corner_in(M3, D3, E, re))))
+                            cand = arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
+                                                 big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3)
                         if not cand and in_tail:
                             dP = E - Papex
                             cand = (wp.dot(dP, dP) < (re + t_end) * (re + t_end)
@@ -872,59 +959,14 @@ def trace_edge(
                                     or wp.dot(n2, E) - h2 > k2s * (ra - re))
                         if not cand:
                             continue
-                        roots = tangent_to_fourth(tri, A, ra, E, re)
-                        res.nsolve = res.nsolve + 1
-                        rmin4 = wp.min(rmin3, re)
-                        for w in range(2):
-                            tr = roots[2 * w]
-                            if tr == F64_INF:
-                                continue
-                            if not root_admissible(tri, tr, rmin4):
-                                continue
-                            mr = roots[2 * w + 1]
-                            # drop roots that round-off made meaningless (near-singular systems)
-                            pr = trisector_point(tri, tr, mr)
-                            tol_r = wp.float64(1.0e-7) * (tri.scale + wp.abs(tr))
-                            if wp.abs(wp.length(pr - E) - re - tr) > tol_r or wp.abs(wp.length(pr - A) - ra - tr) > tol_r:
-                                continue
-                            s = trisector_param(tri, tr, mr)
-                            dl = dir * (s - s0)
-                            if tri.kind == TRI_ELLIPSE:
-                                dl = dl - full * wp.floor(dl / full)
-                                if dl > full - eps_s * sc:
-                                    dl = dl - full
-                            if e == excl and wp.abs(dl) <= wp.float64(1.0e-7) * sc:
-                                if tri.kind == TRI_ELLIPSE:
-                                    dl = full
-                                else:
-                                    continue
-                            if dl < -eps_s * sc:
-                                continue
-                            if dl <= eps_s * sc:
-                                # tangent at the start too (degenerate): counts only if it enters
-                                p = trisector_point(tri, tr, mr)
-                                ue = wp.normalize(p - E)
-                                ua = wp.normalize(p - A)
-                                tg = trisector_tangent(tri, tr, mr) * dir
-                                if wp.dot(ue - ua, tg) >= zero:
-                                    continue
-                                dl = zero
-                            if tr > t_far:
-                                continue  # beyond the far radius: at infinity
-                            if dl < best:
-                                second = best
-                                best = dl
-                                best_e = e
-                                best_t = tr
-                                best_mu = mr
-                            elif dl < second:
-                                second = dl
-        if best_e >= 0 and (best <= D * (one + wp.float64(1.0e-12)) or tail):
-            res.e = best_e
-            res.t = best_t
-            res.mu = best_mu
-            res.delta = best
-            if second - best <= wp.float64(1.0e-8) * sc:
+                        rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
+        res.nsolve = rs.nsolve
+        if rs.e >= 0 and (rs.best <= D * (one + wp.float64(1.0e-12)) or tail):
+            res.e = rs.e
+            res.t = rs.t
+            res.mu = rs.mu
+            res.delta = rs.best
+            if rs.second - rs.best <= wp.float64(1.0e-8) * sc:
                 res.degenerate = 1
             return res
         if tail:
@@ -937,14 +979,14 @@ def trace_edge(
         D_lo = D
         t_lo = t_end
         mu_lo = mu_end
-        if best_e >= 0:
+        if rs.e >= 0:
             # towards a root known beyond D, but at most doubling the certified length: a far
             # root of one ball must not make one huge segment (fat pieces) when a nearer root of
             # a ball not yet searched is likely
             D_grow = D * two + r_guess
             if tri.kind == TRI_ELLIPSE:
                 D_grow = wp.min(full, D * two)
-            D = wp.min(best * (one + wp.float64(1.0e-12)), D_grow)
+            D = wp.min(rs.best * (one + wp.float64(1.0e-12)), D_grow)
             # segments never cross the bottom of a branch: their pieces stay monotone, hulls thin
             D = descent_cap(tri, s0, dir, D_lo, t_lo, D, big_r)
         elif tri.kind == TRI_ELLIPSE:
