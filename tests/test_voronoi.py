@@ -232,6 +232,12 @@ def test_update_equals_build():
     np.testing.assert_array_equal(d1.vertex_balls, d2.vertex_balls)
     np.testing.assert_allclose(d1.vertex_radii, d2.vertex_radii, atol=1e-9)
     np.testing.assert_array_equal(d1.faces, d2.faces)
+    np.testing.assert_array_equal(d1.edge_balls, d2.edge_balls)
+    np.testing.assert_array_equal(d1.edge_vertices, d2.edge_vertices)
+    # the old vertices are re-used (re-solved, not re-found from seeds) and the expected ends bound
+    # the traces: far fewer tangent solves than a build (once, every moved vertex was rejected and
+    # update silently rebuilt from seeds)
+    assert d1.stats["solves"] < 0.7 * d2.stats["solves"], (d1.stats, d2.stats)
 
 
 def test_edge_points_at_radius_are_empty_tangent_spheres():
