@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 F64_INF = wp.constant(wp.float64(1.0e300))
 TWO_PI = wp.constant(wp.float64(6.283185307179586))
 #: empty spheres larger than FAR_FACTOR x the extent of the balls count as at infinity

@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 MESH_NONE = wp.constant(0)
 MESH_OUTSIDE = wp.constant(1)
 MESH_INSIDE = wp.constant(2)

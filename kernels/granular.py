@@ -19,6 +19,9 @@ import warp as wp
 
 from .collide import MESH_NONE, Boundaries, collide_particle
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def pair_overlap(xi: wp.vec3, ri: float, xj: wp.vec3, rj: float) -> float:

@@ -18,6 +18,9 @@ import warp as wp
 
 from .collide import Boundaries, collide_particle
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def clamp_length(a: wp.vec3, limit: float) -> wp.vec3:

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def min_gap_to_balls(

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def ray_sphere(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float) -> float:

@@ -29,6 +29,9 @@ import math
 
 import warp as wp
 
+# forward-only kernels: no adjoint code (smaller, faster CPU builds)
+wp.set_module_options({"enable_backward": False})
+
 PI = wp.constant(math.pi)
 
 #: equation-of-state codes (``SPHParams.eos``)
