@@ -51,3 +51,12 @@ def test_console_script_help():
 def test_random_balls_command(capsys):
     assert main(["voronoi", "--random", "200", "--seed", "3"]) == 0
     assert capsys.readouterr().out.startswith("balls 200,")
+
+
+def test_threads_option(capsys):
+    assert main(["voronoi", "--random", "300", "--threads", "2"]) == 0
+    two = capsys.readouterr().out.split(",")[:4]
+    assert main(["voronoi", "--random", "300", "--threads", "1"]) == 0
+    assert capsys.readouterr().out.split(",")[:4] == two
+    assert main(["voronoi", "--random", "300", "--threads", "0"]) == 2
+    assert "--threads must be >= 1" in capsys.readouterr().err

@@ -26,6 +26,8 @@ def add_parser(sub) -> None:
     p.add_argument("--neighbors", metavar="OUT.txt", help="write neighbour pairs 'i j' (i < j), one per line")
     p.add_argument("--output", metavar="OUT.npz", help="write every array of the diagram to an .npz")
     p.add_argument("--device", default="cpu", help="Warp device for the kernels (cpu, cuda:0)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="CPU threads for the kernels (default: VDSWARP_THREADS or every CPU available)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 
@@ -53,6 +55,8 @@ def run(args) -> int:
 
     if args.balls and args.random is not None:
         raise UserError("give either BALLS or --random N, not both")
+    if args.threads is not None and args.threads < 1:
+        raise UserError(f"--threads must be >= 1, got {args.threads}")
     if args.balls:
         centers, radii = read_balls(args.balls)
     elif args.random is not None:
@@ -64,7 +68,7 @@ def run(args) -> int:
     from . import voronoi
 
     t0 = time.perf_counter()
-    d = voronoi.build(centers, radii, device=args.device)
+    d = voronoi.build(centers, radii, device=args.device, threads=args.threads)
     seconds = time.perf_counter() - t0
     if args.vertices:
         atomic_write(args.vertices, vertices_text(d))
