@@ -1780,14 +1780,14 @@ def far_slack(
     for kb in range(nbz):
         for jb in range(nby):
             for ib in range(nbx):
-                blo = g.lower + wp.vec3d(wp.float64(ib) * four_h, wp.float64(jb) * four_h, wp.float64(kb) * four_h)
+                blo = g.lower + four_h * wp.vec3d(wp.float64(ib), wp.float64(jb), wp.float64(kb))
                 bhi = blo + wp.vec3d(four_h, four_h, four_h)
                 if box_dist2(blo, bhi, P) >= reach * reach:
                     continue
                 for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
                     for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
                         for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
-                            clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
+                            clo = g.lower + g.h * wp.vec3d(wp.float64(ii), wp.float64(jj), wp.float64(kk))
                             if box_dist2(clo, clo + wp.vec3d(g.h, g.h, g.h), P) >= reach * reach:
                                 continue
                             cell = (kk * g.ny + jj) * g.nx + ii
@@ -1800,7 +1800,7 @@ def far_slack(
 
 
 @wp.kernel
-def far_crossings(
+def locate_far_crossings(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
     radii: wp.array(dtype=wp.float64),
@@ -1822,7 +1822,8 @@ def far_crossings(
     side = tid - 2 * i
     out_ok[tid] = 0
     tr3 = triples[i]
-    tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]],
+                         centers[tr3[2]], radii[tr3[2]])
     out_kind[tid] = tri.kind
     mu = far_mu(tri, T)
     if mu < wp.float64(0.0):
@@ -1838,7 +1839,9 @@ def far_crossings(
     if d == wp.float64(0.0):
         d = wp.float64(1.0)
     out_dir[tid] = d
-    if tol < wp.float64(0.0) or far_slack(g, centers, radii, active, rmax, P, T, tr3[0], tr3[1], tr3[2]) >= -tol:
+    if tol < wp.float64(0.0):
+        out_ok[tid] = 1
+    elif far_slack(g, centers, radii, active, rmax, P, T, tr3[0], tr3[1], tr3[2]) >= -tol:
         out_ok[tid] = 1
 
 
@@ -1866,7 +1869,7 @@ def far_hit(
 
 
 @wp.kernel
-def far_walk(
+def walk_far_arcs(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
     radii: wp.array(dtype=wp.float64),
@@ -1954,7 +1957,7 @@ def far_walk(
         for kb in range(nbz):
             for jb in range(nby):
                 for ib in range(nbx):
-                    blo = g.lower + wp.vec3d(wp.float64(ib * 4) * g.h, wp.float64(jb * 4) * g.h, wp.float64(kb * 4) * g.h)
+                    blo = g.lower + g.h * wp.vec3d(wp.float64(ib * 4), wp.float64(jb * 4), wp.float64(kb * 4))
                     bhi = blo + wp.vec3d(wp.float64(4.0) * g.h, wp.float64(4.0) * g.h, wp.float64(4.0) * g.h)
                     # slack lower bound at the start: the farthest point of the box from P0 is not
                     # needed, the nearest is (then minus the largest radius)
@@ -1971,7 +1974,7 @@ def far_walk(
                     for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
                         for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
                             for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
-                                clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
+                                clo = g.lower + g.h * wp.vec3d(wp.float64(ii), wp.float64(jj), wp.float64(kk))
                                 chi = clo + wp.vec3d(g.h, g.h, g.h)
                                 cs = wp.sqrt(box_dist2(clo, chi, P0)) - T - rmax
                                 cd = wp.float64(0.5) * (clo + chi) - A
@@ -1995,7 +1998,7 @@ def far_walk(
 
 
 @wp.kernel
-def far_side(
+def classify_far_side(
     centers: wp.array(dtype=wp.vec3d),
     radii: wp.array(dtype=wp.float64),
     triples: wp.array(dtype=wp.vec3i),
@@ -2005,7 +2008,8 @@ def far_side(
     """Side (1: mu > 0) of point pts[i] on the trisector of the sorted triple triples[i]."""
     i = wp.tid()
     tr3 = triples[i]
-    tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    tri = make_trisector(centers[tr3[0]], radii[tr3[0]], centers[tr3[1]], radii[tr3[1]],
+                         centers[tr3[2]], radii[tr3[2]])
     out_side[i] = 0
     if wp.dot(pts[i] - tri.o, tri.nh) > wp.float64(0.0):
         out_side[i] = 1

@@ -380,7 +380,9 @@ def test_threads_give_the_same_diagram(monkeypatch):
     d1 = voronoi.build(c, r, threads=1)
     d3 = voronoi.build(c, r, threads=3)
     assert d3.threads == 3
-    for a in ("vertex_balls", "vertex_centers", "vertex_radii", "edge_balls", "edge_vertices", "neighbor_indices"):
+    names = ("vertex_balls", "vertex_centers", "vertex_radii", "edge_balls", "edge_vertices",
+             "neighbor_indices")
+    for a in names:
         assert np.array_equal(getattr(d1, a), getattr(d3, a)), a
     u = d3.update(c + rng.normal(scale=0.01, size=c.shape))
     assert np.array_equal(u.faces, voronoi.build(u.centers, r, threads=1).faces)

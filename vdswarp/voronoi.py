@@ -30,7 +30,7 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
 5. The walk at infinity: edges that reach the far radius T (below) cross the far sphere, and the
    crossings (spheres of radius T tangent to three balls) joined by arcs (tangent to two) form a
    connected graph, the boundary of the union of the balls inflated by T. It is walked from the
-   crossings of the traced edges (``far_walk``: per arc the first ball met by the sphere rolling
+   crossings of the traced edges (``walk_far_arcs``: per arc the first ball met by the sphere rolling
    on two balls, over grid blocks culled by a rate bound), and every crossing not yet reached by a
    traced edge is traced inwards. This finds the vertices that no finite edge joins to the rest --
    the huge spheres above and below nearly flat sets of balls, which step 3 cannot reach -- and the
@@ -403,7 +403,7 @@ def _map_parts(run, m: int, threads: int) -> list:
 
         _pool = ThreadPoolExecutor(max_workers=k)
     bounds = np.linspace(0, m, k + 1).astype(int)
-    return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]))
+    return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
 
 
 def _resolve_threads(threads, device: str) -> int:
@@ -416,7 +416,10 @@ def _resolve_threads(threads, device: str) -> int:
         if env.strip():
             threads = int(env)
         else:
-            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+            if hasattr(os, "sched_getaffinity"):
+                threads = len(os.sched_getaffinity(0))
+            else:
+                threads = os.cpu_count() or 1
     if int(threads) < 1:
         raise ValueError(f"threads must be >= 1, got {threads!r}")
     return int(threads)
@@ -882,7 +885,7 @@ def _trace_all(
 
 
 def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarray:
-    """Walk the crossings of the far sphere (:func:`K.far_walk`) from those of the traced edges
+    """Walk the crossings of the far sphere (:func:`K.walk_far_arcs`) from those of the traced edges
     that reach infinity, and trace every crossing inwards. Adds the vertices met (returns the ids
     of the new ones) and the edges infinite at both ends (to ``open_free``)."""
     n = b.n
@@ -902,7 +905,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         ok = wp.zeros(2 * m, dtype=int, device=d)
         dr = wp.zeros(2 * m, dtype=wp.float64, device=d)
         kind = wp.zeros(2 * m, dtype=int, device=d)
-        _launch(K.far_crossings, 2 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
+        _launch(K.locate_far_crossings, 2 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
                 wp.array(tri.astype(np.int32), dtype=wp.vec3i, device=d), T, tol, P, ok, dr, kind], d)
         return P.numpy(), ok.numpy() != 0, dr.numpy(), kind.numpy()
 
@@ -921,7 +924,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         row = np.searchsorted(key, ek)
         is_open = kind[2 * row] == K.TRI_OPEN
         side = np.where(is_open, er[:, 5] > 0, er[:, 5] < 0).astype(np.int64)
-        known.update(zip(ek.tolist(), side.tolist()))
+        known.update(zip(ek.tolist(), side.tolist(), strict=True))
     kk_arr = np.array([k for k, _ in known], dtype=np.int64)
     b.work["far_crossings"] = len(known)
     # the walk starts from the known crossings (empty: their edges were traced up to them)
@@ -932,7 +935,9 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     for kk, sd in sorted(known):
         i = 2 * row_of[kk] + sd
         seen[(kk, sd)] = len(rows_t)
-        rows_t.append(start[i // 2]); rows_p.append(P[i]); rows_d.append(dr[i])
+        rows_t.append(start[i // 2])
+        rows_p.append(P[i])
+        rows_d.append(dr[i])
         front.append(len(rows_t) - 1)
     # (ridge pair, third ball) of every known crossing, sorted by pair: walk candidates
     kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
@@ -956,8 +961,10 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         cnt = hi_i - lo_i
         coff = np.zeros(3 * m + 1, dtype=np.int64)
         np.cumsum(cnt, out=coff[1:])
-        cidx = pth_sorted[np.repeat(lo_i - coff[:-1], cnt) + np.arange(coff[-1])] if coff[-1] else np.zeros(1, np.int64)
-        _launch(K.far_walk, 3 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
+        cidx = np.zeros(1, np.int64)
+        if coff[-1]:
+            cidx = pth_sorted[np.repeat(lo_i - coff[:-1], cnt) + np.arange(coff[-1])]
+        _launch(K.walk_far_arcs, 3 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
                                     wp.array(ft.astype(np.int32), dtype=wp.vec3i, device=d),
                                     wp.array(fp, dtype=wp.vec3d, device=d), T,
                                     wp.array(coff.astype(np.int32), dtype=int, device=d),
@@ -974,7 +981,8 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         if not len(nt):
             break
         side = wp.zeros(len(nt), dtype=int, device=d)
-        _launch(K.far_side, len(nt), [b.wc, b.wr, wp.array(nt.astype(np.int32), dtype=wp.vec3i, device=d),
+        _launch(K.classify_far_side, len(nt), [b.wc, b.wr,
+                                               wp.array(nt.astype(np.int32), dtype=wp.vec3i, device=d),
                                       wp.array(p1, dtype=wp.vec3d, device=d), side], d)
         nk = _triple_key(nt, n) * 2 + side.numpy()
         nk, first = np.unique(nk, return_index=True)
@@ -989,7 +997,9 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
             if not ok[j]:
                 continue  # round-off disagreement at a degenerate crossing: not walked further
             seen[(int(nk[i] // 2), int(sd[i]))] = len(rows_t)
-            rows_t.append(nt[i]); rows_p.append(P[j]); rows_d.append(dr[j])
+            rows_t.append(nt[i])
+            rows_p.append(P[j])
+            rows_d.append(dr[j])
             front.append(len(rows_t) - 1)
     b.work["far_crossings"] = len(rows_t)
     todo = [i for i, kk in enumerate(seen) if kk not in known]
