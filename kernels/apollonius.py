@@ -190,14 +190,15 @@ def root_admissible(tri: Trisector, t: wp.float64, rmin4: wp.float64) -> bool:
 def polish_cut(
     tri: Trisector, m0: wp.float64, m1: wp.float64, k: wp.float64, t: wp.float64, mu: wp.float64
 ) -> wp.vec2d:
-    """Two Newton steps on ``mu^2 = alpha t^2 + 2 beta t + gamma``, ``m0 - t m1 - mu k = 0``.
+    """Newton steps (up to 8, while the residual falls) on ``mu^2 = alpha t^2 + 2 beta t + gamma``,
+    ``m0 - t m1 - mu k = 0``.
 
     When the fourth centre is nearly in the plane of the three (small k), t is a near-double root
     of the quadratic (accurate to ~sqrt(eps)) and mu = (m0 - t m1) / k amplifies that error; the
     2 x 2 system itself is well conditioned there (its two roots lie far apart in mu), so Newton
     restores full precision. A step is taken only when it lowers the residual."""
     two = wp.float64(2.0)
-    for _ in range(2):
+    for _ in range(8):
         f1 = mu * mu - ((tri.alpha * t + two * tri.beta) * t + tri.gamma)
         f2 = m0 - t * m1 - mu * k
         det = two * ((tri.alpha * t + tri.beta) * k + mu * m1)
@@ -770,9 +771,12 @@ def trace_edge(
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
-    ``excl`` is the ball whose tangency at s0 starts the arc (its root at s0 is skipped; on an
-    ellipse it counts as met after a full turn). Roots of other balls within 1e-7 (relative) of
-    the start are at the start (a degenerate vertex): they count only if the ball enters there.
+    ``excl`` is the ball whose tangency at s0 starts the arc (its root within 1e-7 (relative) of
+    s0 is skipped: computed from another system, it carries that system's round-off; on an
+    ellipse it counts as met after a full turn). Roots of other balls within 1e-10 of the start
+    are at the start (a degenerate vertex): they count only if the ball enters there. (A wider
+    window for them took distinct vertices 1e-7..1e-6 apart, as in a slightly jittered lattice,
+    for copies of the start.)
 
     Certificate: the search covers the arc in segments [D_lo, D] (D_lo = 0 first), each cut into
     four pieces; a piece lies inside the triangle of its end points and end tangents in (t, mu)
@@ -806,8 +810,9 @@ def trace_edge(
     two = wp.float64(2.0)
     full = TWO_PI
     # roots within eps_s * sc of the start are at the start (round-off of a degenerate vertex's
-    # other tangent balls): they count only if they enter, never as behind the start
-    eps_s = wp.float64(1.0e-7)
+    # other tangent balls, now polished to ~1e-15): they count only if they enter, never as
+    # behind the start
+    eps_s = wp.float64(1.0e-10)
     sc = wp.float64(1.0)
     if tri.kind == TRI_OPEN:
         sc = tri.scale + wp.abs(s0)

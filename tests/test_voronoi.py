@@ -406,3 +406,19 @@ def test_closed_edges_match_sampling_oracle():
         assert sorted(map(tuple, d.closed_edges.tolist())) == want
         total += len(want)
     assert total >= 10  # the sets do have closed edges
+
+
+@pytest.mark.parametrize("seed", [1, 2, 4, 5])
+def test_jittered_cubic_lattice_matches_brute_force(seed):
+    # a cubic lattice moved by 1e-6: the 8-ball and 4-ball degeneracies split into distinct
+    # vertices 1e-7..1e-6 apart. A start window of 1e-7 once took such a neighbour's root for a
+    # round-off copy of the start (non-empty vertices, lost edges); now only the left-out ball's
+    # own tangency gets that window
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    c = 2.0 * g + rng.normal(scale=1e-6, size=g.shape)
+    r = 0.7 + rng.normal(scale=1e-7, size=len(g))
+    d = voronoi.build(c, r)
+    assert (d.vertex_degree == 4).all()
+    assert_same_vertices(d, c, r)
+    assert _four_edge_ends(d)
