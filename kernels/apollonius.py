@@ -703,6 +703,20 @@ def offer_roots(
     roots = tangent_to_fourth(tri, A, ra, E, re)
     out.nsolve = out.nsolve + 1
     rmin4 = wp.min(rmin3, re)
+    # the left-out ball's own tangency at the start: the one of its roots nearest the start, if
+    # within 1e-7 (its other root, however near, is a vertex of its own)
+    skip_w = int(-1)
+    if e == excl:
+        near = wp.float64(1.0e-7) * sc
+        for w in range(2):
+            if roots[2 * w] == F64_INF:
+                continue
+            dw = dir * (trisector_param(tri, roots[2 * w], roots[2 * w + 1]) - s0)
+            if tri.kind == TRI_ELLIPSE:
+                dw = dw - full * wp.floor(dw / full + wp.float64(0.5))
+            if wp.abs(dw) <= near:
+                near = wp.abs(dw)
+                skip_w = w
     for w in range(2):
         tr = roots[2 * w]
         if tr == F64_INF:
@@ -721,7 +735,7 @@ def offer_roots(
             dl = dl - full * wp.floor(dl / full)
             if dl > full - eps_s * sc:
                 dl = dl - full
-        if e == excl and wp.abs(dl) <= wp.float64(1.0e-7) * sc:
+        if w == skip_w:
             if tri.kind == TRI_ELLIPSE:
                 dl = full
             else:
