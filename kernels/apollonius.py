@@ -785,9 +785,10 @@ def trace_edge(
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
-    ``excl`` is the ball whose tangency at s0 starts the arc (its root within 1e-7 (relative) of
-    s0 is skipped: computed from another system, it carries that system's round-off; on an
-    ellipse it counts as met after a full turn). Roots of other balls within 1e-10 of the start
+    ``excl`` is the ball whose tangency at s0 starts the arc (the one of its roots nearest s0 is
+    skipped if within 1e-7 (relative): computed from another system, it carries that system's
+    round-off; on an ellipse it counts as met after a full turn; its other root is an ordinary
+    root). Roots of other balls within 1e-10 of the start
     are at the start (a degenerate vertex): they count only if the ball enters there. (A wider
     window for them took distinct vertices 1e-7..1e-6 apart, as in a slightly jittered lattice,
     for copies of the start.)
@@ -1978,8 +1979,7 @@ def walk_far_arcs(
                 for ib in range(nbx):
                     blo = g.lower + g.h * wp.vec3d(wp.float64(ib * 4), wp.float64(jb * 4), wp.float64(kb * 4))
                     bhi = blo + wp.vec3d(wp.float64(4.0) * g.h, wp.float64(4.0) * g.h, wp.float64(4.0) * g.h)
-                    # slack lower bound at the start: the farthest point of the box from P0 is not
-                    # needed, the nearest is (then minus the largest radius)
+                    # lower bound of the slack at the start of any ball centred in the block
                     slack = wp.sqrt(box_dist2(blo, bhi, P0)) - T - rmax
                     if ps == 0 and slack > near:
                         continue

@@ -392,19 +392,22 @@ def _launch(kernel, dim, inputs, device):
 #: launches smaller than this run on one thread
 _SPLIT_MIN = 1024
 _pool = None
+_pool_size = 0
 
 
 def _map_parts(run, m: int, threads: int) -> list:
     """``run(slice)`` over ``threads`` contiguous parts of range(m), in order. Warp's CPU
     launches release the GIL, so the parts run in parallel; results are independent of the split."""
-    global _pool
+    global _pool, _pool_size
     k = max(1, min(threads, m // _SPLIT_MIN))
     if k == 1:
         return [run(slice(0, m))]
-    if _pool is None or _pool._max_workers < k:
+    if _pool_size < k:
         from concurrent.futures import ThreadPoolExecutor
 
-        _pool = ThreadPoolExecutor(max_workers=k)
+        if _pool is not None:
+            _pool.shutdown(wait=False)
+        _pool, _pool_size = ThreadPoolExecutor(max_workers=k), k
     bounds = np.linspace(0, m, k + 1).astype(int)
     return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
 
@@ -441,7 +444,7 @@ class _Builder:
         self.rmax = float(radii.max())
         # initial slide search radius beyond the start sphere: about one ball spacing
         self.r_guess = 0.5 * self.grid.spacing
-        self.t_far = 1.0e4 * self.grid.r_all  # the far radius (kernels' FAR_FACTOR)
+        self.t_far = float(K.FAR_FACTOR) * self.grid.r_all  # the far radius
         self.work = {}
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
@@ -514,6 +517,14 @@ class _Builder:
         parts = _map_parts(run, m, self.threads)
         qo, ro, po, to = (np.concatenate([q[i] for q in parts]) for i in range(4))
         return qo.astype(np.int64), ro.astype(np.int64), po, to
+
+    def add_hits(self, table, triples, e, p, t, f):
+        """Canonicalise the vertices the traces of ``triples`` met (ball e >= 0) and add them to
+        ``table``. Returns (hit mask, sorted quadruples, ids, is_new)."""
+        hit = e >= 0
+        qc, root, pc, tc = self.canonical(np.column_stack([triples[hit], e[hit]]), p[hit], t[hit])
+        ids, is_new = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
+        return hit, qc, ids, is_new
 
     # -- seeds ---------------------------------------------------------------------------------
     def seeds(self, seed_ids=None):
@@ -784,10 +795,7 @@ def _trace_all(
             e[again], p[again], t[again], f[again] = e2, p2, t2, f2
             open_free.append(seed_triples[again[e2 < 0]])
         closed.append(seed_triples[miss & ((f & 4) != 0) & ((f & 32) == 0) & (e < 0)])
-        hit = e >= 0
-        q = np.column_stack([seed_triples[hit], e[hit]])
-        qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
-        table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
+        b.add_hits(table, seed_triples, e, p, t, f)
     # --- frontier rounds; ``dirty`` marks the vertices that may have an untraced half-edge (all
     # new ones and those whose half-edges are re-opened), so a round does not scan the whole table
     nv_before = len(table.t)
@@ -852,10 +860,7 @@ def _trace_all(
             hp = table.p[np.maximum(he_end, 0)]
             ht = np.where(he_end >= 0, table.t[np.maximum(he_end, 0)], 1.0e300)
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
-        hit = e >= 0
-        q = np.column_stack([triples[hit], e[hit]])
-        qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
-        ids, _ = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
+        hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
         # the arc is also the edge of w that leaves out e: mark it traced
         eslot = np.argmax(qc == e[hit][:, None], axis=1)
         table.queued[ids, eslot] = True
@@ -929,7 +934,6 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         side = np.where(is_open, er[:, 5] > 0, er[:, 5] < 0).astype(np.int64)
         known.update(zip(ek.tolist(), side.tolist(), strict=True))
     kk_arr = np.array([k for k, _ in known], dtype=np.int64)
-    b.work["far_crossings"] = len(known)
     # the walk starts from the known crossings (empty: their edges were traced up to them)
     seen = {}  # (triple key, side) -> row in the lists below
     rows_t, rows_p, rows_d = [], [], []
@@ -1011,10 +1015,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     ft = np.array([rows_t[i] for i in todo], dtype=np.int64)
     e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), np.array([rows_p[i] for i in todo]),
                          np.full(len(ft), T), np.array([rows_d[i] for i in todo]))
-    hit = e >= 0
-    q = np.column_stack([ft[hit], e[hit]])
-    qc, root, pc, tc = b.canonical(q, p[hit], t[hit])
-    ids, is_new = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
+    hit, _, ids, is_new = b.add_hits(table, ft, e, p, t, f)
     b.work["far_traced"] = len(ft)
     b.work["far_new_vertices"] = int(is_new.sum())
     open_free.append(ft[~hit & ((f & 8) == 0)])
