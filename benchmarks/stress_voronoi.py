@@ -1,0 +1,153 @@
+"""Stress sweep of the Voronoi diagram against the brute-force oracle (not a test: minutes).
+
+Random small sets (6-31 balls) in many regimes; each diagram is compared with
+``tests/oracle.py:brute_vertices``. A set counts as failed when the oracle has a vertex we lack
+(outside a reported degenerate vertex), when we report a vertex that is not independently tangent
+and empty (1e-7 relative; the oracle itself misses some near-singular vertices, so an extra vertex
+alone is no failure), when the hidden balls differ, or when a non-degenerate vertex does not end
+exactly four edges.
+
+    python benchmarks/stress_voronoi.py --sets 50 --seed 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
+
+from oracle import brute_vertices, hidden_mask  # noqa: E402
+
+from vdswarp import voronoi  # noqa: E402
+
+
+def lattice(rng, n, jitter, fcc=False):
+    m = 2 if fcc else 3
+    g = np.stack(np.meshgrid(*[np.arange(m)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    if fcc:
+        g = np.concatenate([g, g + [0.5, 0.5, 0], g + [0.5, 0, 0.5], g + [0, 0.5, 0.5]])
+    g = g[:n]
+    r0 = 0.5 if fcc else 0.7
+    return 2.0 * g + rng.normal(scale=jitter, size=g.shape), r0 + rng.normal(scale=jitter / 10, size=len(g))
+
+
+def make(regime, rng, n):
+    side = (n / 0.125) ** (1 / 3)
+    if regime == "cluster":
+        k = rng.integers(1, 4)
+        cen = rng.uniform(0, 10, (k, 3))
+        return cen[rng.integers(0, k, n)] + rng.normal(size=(n, 3)), rng.uniform(0.3, 1.2, n)
+    if regime == "ratio50":
+        s = (n / 0.03) ** (1 / 3)
+        return rng.uniform(0, s, (n, 3)), np.exp(rng.uniform(np.log(0.05), np.log(2.5), n))
+    if regime.startswith("lattice"):
+        return lattice(rng, n, float(regime.split("_")[1]))
+    if regime == "fcc_1e-6":
+        return lattice(rng, n, 1e-6, fcc=True)
+    if regime == "scale_small":
+        return rng.uniform(0, side, (n, 3)) * 1e-4 + 5.0, rng.uniform(0.5, 1.5, n) * 1e-4
+    if regime == "scale_big":
+        return rng.uniform(0, side, (n, 3)) * 1e4 - 3e5, rng.uniform(0.5, 1.5, n) * 1e4
+    if regime == "offset":
+        return rng.uniform(0, side, (n, 3)) + 1e6, rng.uniform(0.5, 1.5, n)
+    if regime == "near_dup":
+        c, r = rng.uniform(0, side, (n, 3)), rng.uniform(0.5, 1.5, n)
+        j = rng.integers(0, n, n // 4)
+        h = len(j) // 2
+        c[j[:h]] = c[j[h:2 * h]] + rng.normal(scale=1e-5, size=(h, 3))
+        return c, r
+    if regime == "line":
+        t = rng.uniform(0, 3 * n, n)
+        return np.column_stack([t, rng.normal(scale=0.5, size=(n, 2))]), rng.uniform(0.5, 1.5, n)
+    if regime == "two_scales":
+        r = np.where(rng.uniform(size=n) < 0.3, 3.0, 0.3) * rng.uniform(0.8, 1.2, n)
+        return rng.uniform(0, side, (n, 3)), r
+    if regime == "on_plane":
+        r = rng.uniform(0.5, 1.5, n)
+        s = (n / 0.05) ** 0.5
+        z = r + rng.choice([0, 0, 3.0], n) * rng.uniform(0, 1, n)
+        return np.column_stack([rng.uniform(0, s, (n, 2)), z]), r
+    if regime == "touching":
+        c, r = [np.zeros(3)], [1.0]
+        while len(c) < n:
+            j = rng.integers(len(c))
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            rr = rng.uniform(0.4, 1.4)
+            p = c[j] + u * (r[j] + rr)
+            if all(np.linalg.norm(p - q) >= rr + s_ - 1e-12 for q, s_ in zip(c, r, strict=True)):
+                c.append(p)
+                r.append(rr)
+        return np.array(c), np.array(r)
+    if regime == "near_hidden":
+        c, r = rng.uniform(0, side, (n, 3)), rng.uniform(0.5, 1.5, n)
+        k = n // 4
+        u = rng.normal(size=(k, 3))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        gap = (r[k:2 * k] - r[:k] + rng.choice([1e-9, -1e-9, 1e-6], k)) * (r[k:2 * k] > r[:k])
+        c[:k] = c[k:2 * k] + u * gap[:, None]
+        return c, r
+    raise ValueError(regime)
+
+
+REGIMES = ["cluster", "ratio50", "scale_small", "scale_big", "offset", "near_dup", "line", "two_scales",
+           "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8"]
+
+
+def failed(c, r):
+    d = voronoi.build(c, r)
+    hid = hidden_mask(c, r)
+    if not np.array_equal(d.hidden, hid):
+        return "hidden"
+    q, _, _ = brute_vertices(c, r)
+    ours, theirs = {}, {}
+    for i, k in enumerate(map(tuple, d.vertex_balls.tolist())):
+        ours.setdefault(k, []).append(i)
+    for i, k in enumerate(map(tuple, q.tolist())):
+        theirs.setdefault(k, []).append(i)
+    degen = [set(d.vertex_generators(v).tolist()) for v in np.nonzero(d.vertex_degree > 4)[0]]
+    for k, rows in theirs.items():
+        if len(ours.get(k, [])) < len(rows) and not any(set(k) <= g for g in degen):
+            return "missing"
+    for v in range(len(d.vertex_radii)):
+        g = np.linalg.norm(c - d.vertex_centers[v], axis=1) - r - d.vertex_radii[v]
+        g[hid] = np.inf
+        gens = d.vertex_generators(v)
+        sc = 1.0 + abs(d.vertex_radii[v]) + r.max()
+        others = np.delete(g, gens)
+        if np.abs(g[gens]).max() > 1e-7 * sc or (len(others) and others.min() < -1e-7 * sc):
+            return "not empty/tangent"
+    ev = d.edge_vertices
+    ends = np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii))
+    if (d.vertex_degree == 4).all() and not (ends == 4).all():
+        return "edge ends"
+    return ""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sets", type=int, default=50, help="sets per regime")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--regimes", nargs="*", default=REGIMES)
+    a = ap.parse_args()
+    rng = np.random.default_rng(a.seed)
+    print(f"{'regime':14s} {'sets':>5s} {'failed':>7s}  reasons")
+    for reg in a.regimes:
+        reasons = {}
+        for _ in range(a.sets):
+            c, r = make(reg, rng, int(rng.integers(6, 32)))
+            why = failed(c, r)
+            if why:
+                reasons[why] = reasons.get(why, 0) + 1
+        print(f"{reg:14s} {a.sets:5d} {sum(reasons.values()):7d}  {reasons or ''}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
