@@ -5,7 +5,7 @@ Random small sets (6-31 balls) in many regimes; each diagram is compared with
 (outside a reported degenerate vertex), when we report a vertex that is not independently tangent
 and empty (1e-7 relative; the oracle itself misses some near-singular vertices, so an extra vertex
 alone is no failure), when the hidden balls differ, or when a non-degenerate vertex does not end
-exactly four edges.
+exactly four edges. Separately: sets where a neighbour pair of an oracle vertex is not a face.
 
     python benchmarks/stress_voronoi.py --sets 50 --seed 1
 """
@@ -13,6 +13,7 @@ exactly four edges.
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -100,12 +101,20 @@ REGIMES = ["cluster", "ratio50", "scale_small", "scale_big", "offset", "near_dup
            "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8"]
 
 
+def lost_pairs(d, q):
+    """Neighbour pairs of the oracle's vertices that the diagram's faces lack."""
+    want = {tuple(sorted(x)) for row in q.tolist() for x in itertools.combinations(row, 2)}
+    return len(want - set(map(tuple, d.faces.tolist())))
+
+
 def failed(c, r):
+    """(reason or "", lost neighbour pairs)."""
     d = voronoi.build(c, r)
     hid = hidden_mask(c, r)
     if not np.array_equal(d.hidden, hid):
-        return "hidden"
+        return "hidden", 0
     q, _, _ = brute_vertices(c, r)
+    lost = lost_pairs(d, q)
     ours, theirs = {}, {}
     for i, k in enumerate(map(tuple, d.vertex_balls.tolist())):
         ours.setdefault(k, []).append(i)
@@ -114,7 +123,7 @@ def failed(c, r):
     degen = [set(d.vertex_generators(v).tolist()) for v in np.nonzero(d.vertex_degree > 4)[0]]
     for k, rows in theirs.items():
         if len(ours.get(k, [])) < len(rows) and not any(set(k) <= g for g in degen):
-            return "missing"
+            return "missing", lost
     for v in range(len(d.vertex_radii)):
         g = np.linalg.norm(c - d.vertex_centers[v], axis=1) - r - d.vertex_radii[v]
         g[hid] = np.inf
@@ -122,12 +131,12 @@ def failed(c, r):
         sc = 1.0 + abs(d.vertex_radii[v]) + r.max()
         others = np.delete(g, gens)
         if np.abs(g[gens]).max() > 1e-7 * sc or (len(others) and others.min() < -1e-7 * sc):
-            return "not empty/tangent"
+            return "not empty/tangent", lost
     ev = d.edge_vertices
     ends = np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii))
     if (d.vertex_degree == 4).all() and not (ends == 4).all():
-        return "edge ends"
-    return ""
+        return "edge ends", lost
+    return "", lost
 
 
 def main() -> int:
@@ -136,16 +145,18 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--regimes", nargs="*", default=REGIMES)
     a = ap.parse_args()
-    rng = np.random.default_rng(a.seed)
-    print(f"{'regime':14s} {'sets':>5s} {'failed':>7s}  reasons")
+    print(f"{'regime':14s} {'sets':>5s} {'failed':>7s} {'lost-pair sets':>15s}  reasons")
     for reg in a.regimes:
+        rng = np.random.default_rng([a.seed, REGIMES.index(reg)])  # independent of the other regimes
         reasons = {}
+        lost_sets = 0
         for _ in range(a.sets):
             c, r = make(reg, rng, int(rng.integers(6, 32)))
-            why = failed(c, r)
+            why, lost = failed(c, r)
+            lost_sets += lost > 0
             if why:
                 reasons[why] = reasons.get(why, 0) + 1
-        print(f"{reg:14s} {a.sets:5d} {sum(reasons.values()):7d}  {reasons or ''}", flush=True)
+        print(f"{reg:14s} {a.sets:5d} {sum(reasons.values()):7d} {lost_sets:15d}  {reasons or ''}", flush=True)
     return 0
 
 

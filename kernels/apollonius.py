@@ -788,10 +788,11 @@ def trace_edge(
     ``excl`` is the ball whose tangency at s0 starts the arc (the one of its roots nearest s0 is
     skipped if within 1e-7 (relative): computed from another system, it carries that system's
     round-off; on an ellipse it counts as met after a full turn; its other root is an ordinary
-    root). Roots of other balls within 1e-10 of the start
-    are at the start (a degenerate vertex): they count only if the ball enters there. (A wider
-    window for them took distinct vertices 1e-7..1e-6 apart, as in a slightly jittered lattice,
-    for copies of the start.)
+    root). Roots of other balls within 1e-8 of the start
+    are at the start (a degenerate vertex, the same resolution as the ``degenerate`` flag): they
+    count only if the ball enters there. (A window of 1e-7 took distinct vertices 1e-7..1e-6
+    apart, as in a lattice perturbed by 1e-6, for copies of the start; one of 1e-10 lost more
+    neighbour pairs in lattices perturbed by 1e-8: benchmarks/stress_voronoi.py.)
 
     Certificate: the search covers the arc in segments [D_lo, D] (D_lo = 0 first), each cut into
     four pieces; a piece lies inside the triangle of its end points and end tangents in (t, mu)
@@ -824,10 +825,9 @@ def trace_edge(
     one = wp.float64(1.0)
     two = wp.float64(2.0)
     full = TWO_PI
-    # roots within eps_s * sc of the start are at the start (round-off of a degenerate vertex's
-    # other tangent balls, now polished to ~1e-15): they count only if they enter, never as
-    # behind the start
-    eps_s = wp.float64(1.0e-10)
+    # roots within eps_s * sc of the start are at the start (a degenerate vertex's other tangent
+    # balls): they count only if they enter, never as behind the start
+    eps_s = wp.float64(1.0e-8)
     sc = wp.float64(1.0)
     if tri.kind == TRI_OPEN:
         sc = tri.scale + wp.abs(s0)

@@ -413,7 +413,7 @@ def test_jittered_cubic_lattice_matches_brute_force(seed):
     # a cubic lattice moved by 1e-6: the 8-ball and 4-ball degeneracies split into distinct
     # vertices 1e-7..1e-6 apart. A start window of 1e-7 once took such a neighbour's root for a
     # round-off copy of the start (non-empty vertices, lost edges); now only the left-out ball's
-    # own tangency gets that window
+    # own tangency gets that window (the others 1e-8)
     rng = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
     c = 2.0 * g + rng.normal(scale=1e-6, size=g.shape)

@@ -42,9 +42,10 @@ tracing never fails -- zero-length arcs join the quadruples of one empty sphere 
 reports each distinct empty sphere once, with all its generators (``vertex_generators``) and its
 four smallest generator indices in ``vertex_balls``; ``vertex_degree`` > 4 marks such a vertex.
 Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same sphere. Known limit:
-input within ~1e-8 (relative) of a degeneracy but not on it -- a lattice perturbed by 1e-9..1e-8 --
-is below the tracing's resolution: some of the vertices 1e-9 apart there can be missing (and with
-them the pairs of tiny faces); perturbations >= 1e-6 and exact degeneracies are handled.
+input close to a degeneracy but not on it -- a lattice perturbed by 1e-9..1e-6 -- is near or below
+the tracing's resolution (1e-8 relative): some of its nearly coincident vertices can be missing,
+sometimes with the neighbour pairs of their tiny faces (``benchmarks/stress_voronoi.py`` measures
+how often); exact degeneracies are handled.
 
 Far radius: an empty sphere larger than 10^4 times the extent of the ball set (``r_all``, the
 diagonal of the centres' box plus twice the largest radius) is numerically a half-space in float64 (its tangency
