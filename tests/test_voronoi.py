@@ -240,6 +240,24 @@ def test_update_equals_build():
     assert d1.stats["solves"] < 0.7 * d2.stats["solves"], (d1.stats, d2.stats)
 
 
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_update_after_translation_equals_build(seed):
+    # balls falling together (a granular scene) move by more than the gap between the two tangent
+    # spheres of some quadruples: both old vertices re-solved to the same root and the other one
+    # was lost (3 of 6 such sets, and 1 vertex per step in the 10k cylinder scene)
+    rng = np.random.default_rng(seed)
+    c, r = random_set(rng, 400, "overlapping")
+    d0 = voronoi.build(c, r)
+    shift = rng.normal(size=3)
+    c2 = c + 1.5 * shift / np.linalg.norm(shift) + 0.01 * rng.normal(size=c.shape)
+    d1 = d0.update(c2)
+    d2 = voronoi.build(c2, r)
+    np.testing.assert_array_equal(d1.vertex_balls, d2.vertex_balls)
+    np.testing.assert_array_equal(d1.edge_balls, d2.edge_balls)
+    np.testing.assert_array_equal(d1.edge_vertices, d2.edge_vertices)
+    np.testing.assert_array_equal(d1.faces, d2.faces)
+
 def test_edge_points_at_radius_are_empty_tangent_spheres():
     rng = np.random.default_rng(8)
     c, r = random_set(rng, 150, "overlapping")

@@ -1272,11 +1272,23 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
         return build(c, r, device=d.device, threads=d.threads)
     b = _Builder(c, r, d.device, threads=d.threads)
     hid = b.hidden_by >= 0
-    quads = d.vertex_balls[~hid[d.vertex_balls].any(axis=1)]
-    # re-solve each old vertex at the new positions: the root nearest the old sphere (a jump of up
-    # to the triple's scale; the emptiness test below rejects what is no longer a vertex)
-    pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[~hid[d.vertex_balls].any(axis=1)],
-                                    d.vertex_radii[~hid[d.vertex_balls].any(axis=1)], jump_tol=1.0)
+    vis = ~hid[d.vertex_balls].any(axis=1)
+    quads = d.vertex_balls[vis]
+    # re-solve each old vertex at the new positions: the root nearest the old sphere moved with its
+    # generators (a common translation moves it exactly; a jump of up to the triple's scale is
+    # allowed, the emptiness test below rejects what is no longer a vertex)
+    moved = (c - d.centers)[quads].mean(axis=1)
+    pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[vis] + moved, d.vertex_radii[vis], jump_tol=1.0)
+    # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
+    # root: then neither is trusted (both are found again by tracing from their neighbours)
+    hi = pq[:, 0] * len(r) + pq[:, 1]
+    lo = (pq[:, 2] * len(r) + pq[:, 3]) * 2 + np.maximum(proot, 0)
+    o = np.lexsort((lo, hi))
+    same = (hi[o][1:] == hi[o][:-1]) & (lo[o][1:] == lo[o][:-1])
+    dup = np.zeros(len(pq), dtype=bool)
+    dup[o[1:][same]] = True
+    dup[o[:-1][same]] = True
+    proot = np.where(dup, -1, proot)
     V = len(pq)
     entered = wp.zeros(V, dtype=int, device=b.device)
     _launch(
@@ -1293,7 +1305,7 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     seed_pairs, st, sp, stt = b.seeds(np.nonzero(~has_v & ~hid)[0])
     prior = (pq[ok], pp[ok], pt[ok], np.zeros((int(ok.sum()), 4), dtype=bool))
     # trace each old edge from one end only; the other end is traced if the arc changed
-    rows_old = np.nonzero(~hid[d.vertex_balls].any(axis=1))[0][ok]
+    rows_old = np.nonzero(vis)[0][ok]
     newpos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     newpos[rows_old] = np.arange(len(rows_old))
     he = _half_edges(d)[rows_old]
