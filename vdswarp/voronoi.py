@@ -732,9 +732,20 @@ CHUNK_MIN = 2000
 CHUNK_K = 8
 
 
+def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples, e, p, t, f):
+    """Add the traces of the half-edges (vertex ``vq``, ``triples``): the vertices met and the edges."""
+    hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
+    # the arc is also the edge of w that leaves out e: mark it traced
+    eslot = np.argmax(qc == e[hit][:, None], axis=1)
+    table.queued[ids, eslot] = True
+    w = np.full(len(vq), -1, dtype=np.int64)
+    w[hit] = ids
+    edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
+
+
 def _trace_all(
     b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None,
-    skip_hint=None, sort=True,
+    pretraced=None, hints=None, sort=True,
 ) -> Diagram:
     """Seed vertices (from seed edge points and/or prior vertices), then trace all edges.
 
@@ -742,9 +753,9 @@ def _trace_all(
     with the half-edges that need no tracing marked queued. ``kept_edges`` = rows (triple, i, j,
     dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
     triple gains a vertex with a new ball is traced again and its old edges are dropped.
-    ``skip_hint`` = (rows, slots, from_rows, from_slots) in prior order: half-edges left untraced in
-    the first round because their arc is expected from the other end; each is traced after all
-    when that trace does not arrive at it.
+    ``pretraced`` = (rows, slots, triples, e, p, t, flags): traces of prior half-edges already done
+    (by the caller; those half-edges must be queued). ``hints`` = (p (m, 4, 3), t (m, 4)): the
+    expected far end of each prior half-edge (t = inf: none), used to bound its first trace segment.
     """
     n = b.n
     table = _VertexTable(n)
@@ -760,13 +771,16 @@ def _trace_all(
         # tracing itself) and root key 0
         prior_ids, _ = table.lookup_or_add(pq, np.maximum(proot, 0), pp, pt, np.zeros(len(pq), bool))
         table.queued[prior_ids] = pqueued
-        if skip_hint is not None:
-            table.queued[prior_ids[skip_hint[0]], skip_hint[1]] = True
-            # the traced partner half-edge is expected to end at the skipped one's vertex
-            hint_end = np.full((len(table.t), 4), -1, dtype=np.int64)
-            hint_slot = np.zeros((len(table.t), 4), dtype=np.int64)
-            hint_end[prior_ids[skip_hint[2]], skip_hint[3]] = prior_ids[skip_hint[0]]
-            hint_slot[prior_ids[skip_hint[2]], skip_hint[3]] = skip_hint[1]
+        if hints is not None:
+            # expected ends by table row; the quadruple of a row may be sorted differently from
+            # the prior's (the same set), so slots are mapped by ball
+            hint_p = np.zeros((len(table.t), 4, 3))
+            hint_t = np.full((len(table.t), 4), np.inf)
+            src = np.argsort(prior[0], axis=1)
+            dst = np.argsort(table.quads[prior_ids], axis=1)
+            rows = np.repeat(prior_ids, 4).reshape(-1, 4)
+            hint_p[rows, dst] = np.take_along_axis(hints[0], src[:, :, None], axis=1)
+            hint_t[rows, dst] = np.take_along_axis(hints[1], src, axis=1)
         if kept_edges is not None and len(kept_edges):
             ke = kept_edges.copy()
             ke[:, 3] = prior_ids[ke[:, 3]]
@@ -797,6 +811,9 @@ def _trace_all(
             open_free.append(seed_triples[again[e2 < 0]])
         closed.append(seed_triples[miss & ((f & 4) != 0) & ((f & 32) == 0) & (e < 0)])
         b.add_hits(table, seed_triples, e, p, t, f)
+    if pretraced is not None and len(pretraced[0]):
+        rows, slots, ptri, pe, pp2, pt2, pf = pretraced
+        _record_traces(b, table, edge_rec, prior_ids[rows], ptri, pe, pp2, pt2, pf)
     # --- frontier rounds; ``dirty`` marks the vertices that may have an untraced half-edge (all
     # new ones and those whose half-edges are re-opened), so a round does not scan the whole table
     nv_before = len(table.t)
@@ -854,36 +871,14 @@ def _trace_all(
         triples = quads[keep].reshape(-1, 3)
         excl = quads[np.arange(len(vq)), slot]
         hp = ht = None
-        if skip_hint is not None:
-            he_end = np.full(len(vq), -1, dtype=np.int64)
-            inr = vq < len(hint_end)
-            he_end[inr] = hint_end[vq[inr], slot[inr]]
-            hp = table.p[np.maximum(he_end, 0)]
-            ht = np.where(he_end >= 0, table.t[np.maximum(he_end, 0)], 1.0e300)
+        if hints is not None:
+            inr = vq < len(hint_t)
+            hp = np.zeros((len(vq), 3))
+            ht = np.full(len(vq), 1.0e300)
+            hp[inr] = hint_p[vq[inr], slot[inr]]
+            ht[inr] = np.minimum(hint_t[vq[inr], slot[inr]], 1.0e300)
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
-        hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
-        # the arc is also the edge of w that leaves out e: mark it traced
-        eslot = np.argmax(qc == e[hit][:, None], axis=1)
-        table.queued[ids, eslot] = True
-        w = np.full(len(vq), -1, dtype=np.int64)
-        w[hit] = ids
-        edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
-        if skip_hint is not None:
-            # a skipped half-edge is traced after all unless the trace from its partner reaches
-            # it; a partner reached by another vertex's trace (so not traced itself) does not
-            sel = np.nonzero(he_end >= 0)[0]
-            bad = sel[w[sel] != he_end[sel]]
-            reopen_v, reopen_s = he_end[bad], hint_slot[vq[bad], slot[bad]]
-            hint_end[vq[sel], slot[sel]] = -1
-            inr = ids < len(hint_end)
-            ai, asl, src = ids[inr], eslot[inr], vq[hit][inr]
-            arr = hint_end[ai, asl]
-            m_arr = (arr >= 0) & (arr != src)
-            reopen_v = np.concatenate([reopen_v, arr[m_arr]])
-            reopen_s = np.concatenate([reopen_s, hint_slot[ai[m_arr], asl[m_arr]]])
-            hint_end[ai[arr >= 0], asl[arr >= 0]] = -1
-            table.queued[reopen_v, reopen_s] = False
-            dirty[reopen_v] = True
+        _record_traces(b, table, edge_rec, vq, triples, e, p, t, f)
     b.rounds = rounds
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
@@ -1259,10 +1254,17 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
 
 
 def _update(d: Diagram, new_centers, new_radii) -> Diagram:
-    """Diagram of moved balls: the old vertices, re-solved at the new positions and still empty,
-    seed the tracing (no seed search for balls that keep a vertex); every old edge is re-traced from
-    one of its ends (from the other one too when the arc no longer arrives there), so the result is
-    exactly that of ``build``."""
+    """Diagram of moved balls, exactly that of ``build``.
+
+    1. Every old vertex is re-solved at the new positions (the root nearest the old sphere moved
+       with its generators) and kept if it is still a tangent sphere and still empty.
+    2. Every old edge between two kept vertices is traced from one end with the other as the
+       expected end (one certified search segment). If the trace meets the other end's fourth
+       ball there, the edge is unchanged: both half-edges are done, the vertex met is known.
+       Otherwise the trace is an ordinary one (its hit is a new vertex or another known one).
+    3. Every other half-edge (of a failed edge, to infinity, of a vertex met anew) is traced as in
+       ``build``, balls left without a kept vertex are seeded, and the walk at infinity runs.
+    """
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
     if c.shape != d.centers.shape:
@@ -1270,56 +1272,71 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     t_start = time.perf_counter()
     if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
         return build(c, r, device=d.device, threads=d.threads)
+    n = len(r)
     b = _Builder(c, r, d.device, threads=d.threads)
     hid = b.hidden_by >= 0
     vis = ~hid[d.vertex_balls].any(axis=1)
     quads = d.vertex_balls[vis]
-    # re-solve each old vertex at the new positions: the root nearest the old sphere moved with its
-    # generators (a common translation moves it exactly; a jump of up to the triple's scale is
-    # allowed, the emptiness test below rejects what is no longer a vertex)
+    # 1. re-solve each old vertex: the root nearest the old sphere moved with its generators (a
+    # common translation moves it exactly; a jump of up to the triple's scale is allowed, the
+    # emptiness test rejects what is no longer a vertex)
     moved = (c - d.centers)[quads].mean(axis=1)
     pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[vis] + moved, d.vertex_radii[vis], jump_tol=1.0)
     # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
     # root: then neither is trusted (both are found again by tracing from their neighbours)
-    hi = pq[:, 0] * len(r) + pq[:, 1]
-    lo = (pq[:, 2] * len(r) + pq[:, 3]) * 2 + np.maximum(proot, 0)
+    hi = pq[:, 0] * n + pq[:, 1]
+    lo = (pq[:, 2] * n + pq[:, 3]) * 2 + np.maximum(proot, 0)
     o = np.lexsort((lo, hi))
     same = (hi[o][1:] == hi[o][:-1]) & (lo[o][1:] == lo[o][:-1])
     dup = np.zeros(len(pq), dtype=bool)
     dup[o[1:][same]] = True
     dup[o[:-1][same]] = True
-    proot = np.where(dup, -1, proot)
-    V = len(pq)
-    entered = wp.zeros(V, dtype=int, device=b.device)
+    entered = wp.zeros(len(pq), dtype=int, device=b.device)
     _launch(
         K.vertices_entered,
-        V,
+        len(pq),
         [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
          wp.array(pp, dtype=wp.vec3d, device=b.device), wp.array(pt, dtype=wp.float64, device=b.device), entered],
         b.device,
     )
-    # the tangency must still hold after re-solving (a root can vanish when balls move)
-    ok = (entered.numpy() == 0) & (proot >= 0)
-    has_v = np.zeros(len(r), dtype=bool)
-    has_v[pq[ok].ravel()] = True
+    ok = (entered.numpy() == 0) & (proot >= 0) & ~dup
+    # prior index of each old vertex row (-1: not kept)
+    pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
+    pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
+    kq, kp, kt = pq[ok], pp[ok], pt[ok]
+    has_v = np.zeros(n, dtype=bool)
+    has_v[kq.ravel()] = True
     seed_pairs, st, sp, stt = b.seeds(np.nonzero(~has_v & ~hid)[0])
-    prior = (pq[ok], pp[ok], pt[ok], np.zeros((int(ok.sum()), 4), dtype=bool))
-    # trace each old edge from one end only; the other end is traced if the arc changed
-    rows_old = np.nonzero(vis)[0][ok]
-    newpos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
-    newpos[rows_old] = np.arange(len(rows_old))
-    he = _half_edges(d)[rows_old]
-    v_old = np.repeat(rows_old, 4)
-    s_old = np.tile(np.arange(4), len(rows_old))
-    w_old = he.ravel()
-    m = (w_old >= 0) & (v_old > w_old)
-    m[m] &= newpos[w_old[m]] >= 0
-    v_old, s_old, w_old = v_old[m], s_old[m], w_old[m]
-    qv = d.vertex_balls[v_old]
-    left = qv[np.arange(len(qv)), s_old]
-    qw = d.vertex_balls[w_old]
-    # the partner leaves out the ball of w that is not in the shared triple
-    in_t = (qw[:, :, None] == qv[:, None, :]).any(axis=2) & (qw != left[:, None])
-    s_w = np.argmin(in_t, axis=1)
-    hint = (newpos[v_old], s_old, newpos[w_old], s_w)
-    return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start, skip_hint=hint)
+    # 2. old edges between two kept vertices: one trace each, from v towards the expected end w
+    ev = d.edge_vertices
+    fin = (ev[:, 0] >= 0) & (ev[:, 1] >= 0) & (ev[:, 0] != ev[:, 1])
+    fin[fin] = (pos[ev[fin, 0]] >= 0) & (pos[ev[fin, 1]] >= 0)
+    ei = np.nonzero(fin)[0]
+    tri = d.edge_balls[ei]
+    vi, wi = pos[ev[ei, 0]], pos[ev[ei, 1]]
+    sv = np.argmin((kq[vi][:, :, None] == tri[:, None, :]).any(axis=2), axis=1)  # slot left out at v
+    sw = np.argmin((kq[wi][:, :, None] == tri[:, None, :]).any(axis=2), axis=1)
+    xa, xb = kq[vi, sv], kq[wi, sw]
+    e, p, t, f = b.trace(tri, xa, kp[vi], kt[vi], np.ones(len(ei)), kp[wi], kt[wi])
+    scale = 1.0 + np.abs(kt[wi]) + np.linalg.norm(kp[wi] - kp[vi], axis=1)
+    same_end = (e == xb) & ((f & 33) == 0)
+    same_end[same_end] = (np.linalg.norm(p[same_end] - kp[wi[same_end]], axis=1)
+                          + np.abs(t[same_end] - kt[wi[same_end]])) <= 1.0e-7 * scale[same_end]
+    queued = np.zeros((len(kt), 4), dtype=bool)
+    queued[vi, sv] = True  # traced here, passed or not
+    queued[wi[same_end], sw[same_end]] = True
+    kept = np.column_stack([tri[same_end], vi[same_end], wi[same_end],
+                            np.where((f[same_end] & 16) != 0, -1, 1)])
+    bad = ~same_end
+    pretraced = (vi[bad], sv[bad], tri[bad], e[bad], p[bad], t[bad], f[bad])
+    # 3. the rest is traced; an unverified half-edge still has its old far end as a hint
+    he = _half_edges(d)[np.nonzero(vis)[0][ok]]
+    hint_p = np.zeros((len(kt), 4, 3))
+    hint_t = np.full((len(kt), 4), np.inf)
+    w_old = np.maximum(he, 0)
+    wpos = pos[w_old]
+    has_hint = (he >= 0) & (wpos >= 0) & ~queued
+    hint_p[has_hint] = kp[wpos[has_hint]]
+    hint_t[has_hint] = kt[wpos[has_hint]]
+    return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
+                      pretraced=pretraced, hints=(hint_p, hint_t))
