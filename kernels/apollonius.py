@@ -502,6 +502,7 @@ class TraceResult:
     delta: wp.float64  # parameter step from the start
     degenerate: int  # 1 when another ball is tangent at (numerically) the same point
     far: int  # 1 when an ellipse arc reached the far radius with no ball met (an unbounded end)
+    verified: int  # verifying an expected end: 1 confirmed, 2 not (trace again without skipping)
 
 
 @wp.func
@@ -782,6 +783,7 @@ def trace_edge(
     r_all: wp.float64,
     r_guess: wp.float64,
     D_hint: wp.float64,
+    skip_end: int,
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
@@ -808,12 +810,21 @@ def trace_edge(
     it and then ends there too (flag ``far``). Past 2 x the extent an open arc's tail to infinity
     is covered by a wedge in (t, mu) whose linear-form test is a sphere at the apex and two
     half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls.
+
+    Verifying (``skip_end`` >= 0, a diagram update): the arc is expected to end at the sphere at
+    D_hint, tangent to ball ``skip_end``, which enters there in the direction of travel (checked
+    by the caller), and both end spheres are known to be empty. Then neither ``excl`` nor
+    ``skip_end`` can enter a sphere strictly between the ends (each has two tangencies at most on
+    the trisector; one is at its end, and it is outside at both ends and just inside the arc), so
+    they are not solved; if no other ball has a root up to the expected end (one segment), the
+    end is confirmed (``verified`` 1), else ``verified`` is 2 and nothing else is reported.
     """
     t_far = FAR_FACTOR * r_all
     res = TraceResult()
     res.e = -1
     res.degenerate = 0
     res.far = 0
+    res.verified = 0
     A = centers[a]
     B = centers[b]
     C = centers[c]
@@ -843,6 +854,7 @@ def trace_edge(
     big_r = wp.float64(4.0) * (r_guess + rmax)
     if t0 > big_r:
         D = descent_cap(tri, s0, dir, zero, t0, D, big_r)  # a big sphere descending: see below
+    verify = skip_end >= 0 and D_hint > zero and D == D_hint
     t_tail = wp.float64(2.0) * r_all
     tail = bool(False)
     far_stop = bool(False)
@@ -967,6 +979,8 @@ def trace_edge(
                         e = g.cell_balls[q]
                         if e == a or e == b or e == c:
                             continue
+                        if verify and (e == excl or e == skip_end):
+                            continue
                         if active[e] == 0:
                             continue
                         E = centers[e]
@@ -984,6 +998,17 @@ def trace_edge(
                             continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
         res.nsolve = rs.nsolve
+        if verify:
+            # no other ball up to (a little past) the expected end, and the arc stays below the
+            # far radius: confirmed
+            if tcap > t_far:
+                res.verified = 2
+            elif rs.e < 0 or rs.best > D * (one + wp.float64(1.0e-6)) + wp.float64(1.0e-7) * sc:
+                res.e = skip_end
+                res.verified = 1
+            else:
+                res.verified = 2
+            return res
         if rs.e >= 0 and (rs.best <= D * (one + wp.float64(1.0e-12)) or tail):
             res.e = rs.e
             res.t = rs.t
@@ -1316,6 +1341,7 @@ def trace_from(
     r_guess: wp.float64,
     hint_p: wp.array(dtype=wp.vec3d),
     hint_t: wp.array(dtype=wp.float64),
+    verify_end: wp.array(dtype=int),
     out_e: wp.array(dtype=int),
     out_p: wp.array(dtype=wp.vec3d),
     out_t: wp.array(dtype=wp.float64),
@@ -1327,10 +1353,13 @@ def trace_from(
     Direction: away from ball ``excl[i]`` (the fourth ball of the start vertex) when it is >= 0,
     else ``dir_in[i]`` (+1 or -1 along the curve parameter). ``hint_p/hint_t[i]``: the sphere
     where the arc is expected to end (``hint_t = F64_INF``: none); it only sets the first segment,
-    the search stays certified.
+    the search stays certified. ``verify_end[i]`` >= 0 (with a hint, a diagram update): the ball
+    of the expected end vertex, which is known to be empty, as the start is; the end is confirmed
+    cheaply if it can be (:func:`trace_edge`), else the edge is traced as usual.
     out_flags bits: 1 degenerate (another ball tangent at the found point), 2 open trisector,
     4 ellipse trisector, 8 no trisector, 16 traced towards decreasing parameter, 32 an ellipse
-    arc that reached the far radius (an unbounded end, as on an open branch).
+    arc that reached the far radius (an unbounded end, as on an open branch), 64 the expected end
+    confirmed (out_p, out_t are the hint's).
     """
     i = wp.tid()
     tr3 = triples[i]
@@ -1371,7 +1400,31 @@ def trace_from(
             sc = tri.scale + wp.abs(s0)
         if dh > wp.float64(1.0e-7) * sc:
             D_hint = dh * wp.float64(1.0 + 1.0e-6) + wp.float64(1.0e-9) * sc
-    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess, D_hint)
+    skip_end = int(-1)
+    vb = verify_end[i]
+    if D_hint > wp.float64(0.0) and vb >= 0 and d >= 0:
+        # the expected end ball must enter there in the direction of travel (strictly)
+        pw = hint_p[i]
+        tgw = trisector_tangent(tri, hint_t[i], wp.dot(pw - tri.o, tri.nh))
+        if wp.dot(wp.normalize(pw - centers[vb]) - wp.normalize(pw - A), tgw) * dir < wp.float64(0.0):
+            skip_end = vb
+    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess, D_hint,
+                     skip_end)
+    if res.verified == 1:
+        out_work[i] = wp.vec2i(res.nsolve, res.niter)
+        flags = int(66)
+        if tri.kind == TRI_ELLIPSE:
+            flags = 68
+        if dir < wp.float64(0.0):
+            flags = flags | 16
+        out_e[i] = vb
+        out_t[i] = hint_t[i]
+        out_p[i] = hint_p[i]
+        out_flags[i] = flags
+        return
+    if res.verified == 2:
+        res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
+                         D_hint, -1)
     out_work[i] = wp.vec2i(res.nsolve, res.niter)
     flags = int(2)
     if tri.kind == TRI_ELLIPSE:

@@ -458,12 +458,14 @@ class _Builder:
     def common(self):
         return [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax, self.grid.r_all]
 
-    def trace(self, triples, excl, p, t, dirs, hint_p=None, hint_t=None):
+    def trace(self, triples, excl, p, t, dirs, hint_p=None, hint_t=None, verify_end=None):
         m = len(triples)
         d = self.device
         if hint_t is None:
             hint_p = np.zeros((m, 3))
             hint_t = np.full(m, 1.0e300)
+        if verify_end is None:
+            verify_end = np.full(m, -1, dtype=np.int64)
         if m == 0:
             self.last_work = np.zeros((0, 2), dtype=np.int32)
             return (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int32))
@@ -486,6 +488,7 @@ class _Builder:
                     self.r_guess,
                     wp.array(hint_p[sl], dtype=wp.vec3d, device=d),
                     wp.array(hint_t[sl], dtype=wp.float64, device=d),
+                    wp.array(verify_end[sl].astype(np.int32), dtype=int, device=d),
                 ]
                 + outs,
                 d,
@@ -1314,14 +1317,17 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     ei = np.nonzero(fin)[0]
     tri = d.edge_balls[ei]
     vi, wi = pos[ev[ei, 0]], pos[ev[ei, 1]]
-    sv = np.argmin((kq[vi][:, :, None] == tri[:, None, :]).any(axis=2), axis=1)  # slot left out at v
-    sw = np.argmin((kq[wi][:, :, None] == tri[:, None, :]).any(axis=2), axis=1)
-    xa, xb = kq[vi, sv], kq[wi, sw]
-    e, p, t, f = b.trace(tri, xa, kp[vi], kt[vi], np.ones(len(ei)), kp[wi], kt[wi])
-    scale = 1.0 + np.abs(kt[wi]) + np.linalg.norm(kp[wi] - kp[vi], axis=1)
-    same_end = (e == xb) & ((f & 33) == 0)
-    same_end[same_end] = (np.linalg.norm(p[same_end] - kp[wi[same_end]], axis=1)
-                          + np.abs(t[same_end] - kt[wi[same_end]])) <= 1.0e-7 * scale[same_end]
+    # the ball left out at each end and its slot
+    xa = kq[vi].sum(axis=1) - tri.sum(axis=1)
+    xb = kq[wi].sum(axis=1) - tri.sum(axis=1)
+    sv = np.argmax(kq[vi] == xa[:, None], axis=1)
+    sw = np.argmax(kq[wi] == xb[:, None], axis=1)
+    e, p, t, f = b.trace(tri, xa, kp[vi], kt[vi], np.ones(len(ei)), kp[wi], kt[wi], verify_end=xb)
+    # confirmed in the kernel (flag 64), or traced in full and arrived at w all the same
+    same_end = (f & 64) != 0
+    full = ~same_end & (e == xb) & ((f & 33) == 0)
+    scale = 1.0 + np.abs(kt[wi[full]]) + np.linalg.norm(kp[wi[full]] - kp[vi[full]], axis=1)
+    same_end[full] = (np.linalg.norm(p[full] - kp[wi[full]], axis=1) + np.abs(t[full] - kt[wi[full]])) <= 1.0e-7 * scale
     queued = np.zeros((len(kt), 4), dtype=bool)
     queued[vi, sv] = True  # traced here, passed or not
     queued[wi[same_end], sw[same_end]] = True
@@ -1329,14 +1335,10 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
                             np.where((f[same_end] & 16) != 0, -1, 1)])
     bad = ~same_end
     pretraced = (vi[bad], sv[bad], tri[bad], e[bad], p[bad], t[bad], f[bad])
-    # 3. the rest is traced; an unverified half-edge still has its old far end as a hint
-    he = _half_edges(d)[np.nonzero(vis)[0][ok]]
+    # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint
     hint_p = np.zeros((len(kt), 4, 3))
     hint_t = np.full((len(kt), 4), np.inf)
-    w_old = np.maximum(he, 0)
-    wpos = pos[w_old]
-    has_hint = (he >= 0) & (wpos >= 0) & ~queued
-    hint_p[has_hint] = kp[wpos[has_hint]]
-    hint_t[has_hint] = kt[wpos[has_hint]]
+    hint_p[wi[bad], sw[bad]] = kp[vi[bad]]
+    hint_t[wi[bad], sw[bad]] = kt[vi[bad]]
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
                       pretraced=pretraced, hints=(hint_p, hint_t))
