@@ -396,11 +396,11 @@ _pool = None
 _pool_size = 0
 
 
-def _map_parts(run, m: int, threads: int) -> list:
+def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN) -> list:
     """``run(slice)`` over ``threads`` contiguous parts of range(m), in order. Warp's CPU
     launches release the GIL, so the parts run in parallel; results are independent of the split."""
     global _pool, _pool_size
-    k = max(1, min(threads, m // _SPLIT_MIN))
+    k = max(1, min(threads, m // split_min))
     if k == 1:
         return [run(slice(0, m))]
     if _pool_size < k:
@@ -411,6 +411,18 @@ def _map_parts(run, m: int, threads: int) -> list:
         _pool, _pool_size = ThreadPoolExecutor(max_workers=k), k
     bounds = np.linspace(0, m, k + 1).astype(int)
     return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
+
+
+def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: int, split_min: int = _SPLIT_MIN):
+    """Launch ``kernel`` over m items split in parts (see :func:`_map_parts`); ``inputs[k]`` for k
+    in ``sliced`` are per-item arrays (indexed by the thread id), given to each part as views."""
+
+    def run(sl):
+        args = [a[sl.start:sl.stop] if k in sliced else a for k, a in enumerate(inputs)]
+        _launch(kernel, sl.stop - sl.start, args, device)
+
+    if m:
+        _map_parts(run, m, threads, split_min)
 
 
 def _resolve_threads(threads, device: str) -> int:
@@ -495,7 +507,7 @@ class _Builder:
             )
             return [o.numpy() for o in outs]
 
-        parts = _map_parts(run, m, self.threads)
+        parts = _map_parts(run, m, self.threads, split_min=128)
         e, pp, tt, f, w = (np.concatenate([q[i] for q in parts]) for i in range(5))
         self.work["solves"] = self.work.get("solves", 0) + int(w[:, 0].sum())
         self.work["traces"] = self.work.get("traces", 0) + m
@@ -538,7 +550,8 @@ class _Builder:
         all_ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
         nearest = wp.zeros(n, dtype=int, device=d)
         gap = wp.zeros(n, dtype=wp.float64, device=d)
-        _launch(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, all_ids, nearest, gap], d)
+        _launch_parts(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, all_ids, nearest, gap], (6,), d,
+                      self.threads)
         if seed_ids is None:
             sid = all_ids
         else:
@@ -970,11 +983,18 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         cidx = np.zeros(1, np.int64)
         if coff[-1]:
             cidx = pth_sorted[np.repeat(lo_i - coff[:-1], cnt) + np.arange(coff[-1])]
-        _launch(K.walk_far_arcs, 3 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
-                                    wp.array(ft.astype(np.int32), dtype=wp.vec3i, device=d),
-                                    wp.array(fp, dtype=wp.vec3d, device=d), T,
-                                    wp.array(coff.astype(np.int32), dtype=int, device=d),
-                                    wp.array(cidx.astype(np.int32), dtype=int, device=d), ox, op], d)
+        w_ft = wp.array(ft.astype(np.int32), dtype=wp.vec3i, device=d)
+        w_fp = wp.array(fp, dtype=wp.vec3d, device=d)
+        w_coff = wp.array(coff.astype(np.int32), dtype=int, device=d)
+        w_cidx = wp.array(cidx.astype(np.int32), dtype=int, device=d)
+
+        def walk(sl):
+            a, z = sl.start, sl.stop
+            _launch(K.walk_far_arcs, 3 * (z - a), [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, w_ft[a:z],
+                                                   w_fp[a:z], T, w_coff[3 * a:3 * z + 1], w_cidx,
+                                                   ox[3 * a:3 * z], op[3 * a:3 * z]], d)
+
+        _map_parts(walk, m, b.threads, split_min=16)
         x = ox.numpy().astype(np.int64)
         good = x >= 0
         k = (np.arange(3 * m) % 3)[good]
@@ -1295,12 +1315,12 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     dup[o[1:][same]] = True
     dup[o[:-1][same]] = True
     entered = wp.zeros(len(pq), dtype=int, device=b.device)
-    _launch(
+    _launch_parts(
         K.vertices_entered,
         len(pq),
         [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
          wp.array(pp, dtype=wp.vec3d, device=b.device), wp.array(pt, dtype=wp.float64, device=b.device), entered],
-        b.device,
+        (6, 7, 8), b.device, b.threads,
     )
     ok = (entered.numpy() == 0) & (proot >= 0) & ~dup
     # prior index of each old vertex row (-1: not kept)
