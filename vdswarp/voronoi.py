@@ -56,6 +56,13 @@ well inside this limit; balls resting on a plane (granular scenes) produce spher
 the extent under the plane, where tracing in float64 would be noise, and this rule drops them.
 
 
+Update (``Diagram.update``, moved balls): the old vertices are re-solved where their generators
+moved them and kept if still empty; every old edge between two kept vertices is traced once towards
+its expected end in a verifying mode (``trace_from`` with ``verify_end``: the two end balls cannot
+enter between two empty ends, so only the other balls are searched, in one certified segment);
+what fails, and every half-edge of a vertex met anew, is traced as in a build. The result is that
+of ``build``; the cost is ~0.7 x a build when every ball moves by up to 0.05 x its radius.
+
 Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
 edge's triple, in a closed edge, and each seed pair. In degenerate input pairs that meet only in an
 edge or a vertex of zero area (the diagonal pairs of a cubic lattice) are neighbours too.
