@@ -1175,6 +1175,36 @@ def find_nearest(
 
 
 @wp.func
+def collinear_cut(
+    A: wp.vec3d, ra: wp.float64, B: wp.vec3d, rb: wp.float64, C: wp.vec3d, rc: wp.float64, u: wp.vec3d,
+) -> wp.vec3d:
+    """Balls with collinear centres (axis u through A): the spheres tangent to all three form a
+    circle about the axis (or none). Returns (x, t, rho): its centre at A + x u, the radius t of the
+    tangent spheres and the circle's radius rho (rho < 0: no such sphere).
+
+    With x the axial coordinate of the sphere's centre and rho its distance from the axis,
+    (x - x_k)^2 + rho^2 = (r_k + t)^2 for k = A, B, C; differences of pairs are linear in (x, t)."""
+    xb = wp.dot(B - A, u)
+    xc = wp.dot(C - A, u)
+    # -2 x x_k + x_k^2 = (r_k^2 - ra^2) + 2 t (r_k - ra)
+    a11 = wp.float64(-2.0) * xb
+    a12 = wp.float64(-2.0) * (rb - ra)
+    b1 = rb * rb - ra * ra - xb * xb
+    a21 = wp.float64(-2.0) * xc
+    a22 = wp.float64(-2.0) * (rc - ra)
+    b2 = rc * rc - ra * ra - xc * xc
+    det = a11 * a22 - a12 * a21
+    if wp.abs(det) <= wp.float64(1.0e-12) * (wp.abs(a11 * a22) + wp.abs(a12 * a21)):
+        return wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(-1.0))
+    x = (b1 * a22 - a12 * b2) / det
+    t = (a11 * b2 - b1 * a21) / det
+    rho2 = (ra + t) * (ra + t) - x * x
+    if rho2 < wp.float64(0.0) or ra + t < wp.float64(0.0):
+        return wp.vec3d(x, t, wp.float64(-1.0))
+    return wp.vec3d(x, t, wp.sqrt(rho2))
+
+
+@wp.func
 def slide_face(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
@@ -1226,6 +1256,29 @@ def slide_face(
                             continue
                         tri = make_trisector(A, ra, B, rb, C, rc)
                         if tri.kind == TRI_NONE:
+                            # centres on one line (the slide plane holds it): the tangent spheres
+                            # are a circle about the axis, met in the plane at +-rho along w
+                            Cp = C - A
+                            off = Cp - wp.dot(Cp, u) * u
+                            if wp.dot(off, off) > wp.float64(1.0e-24) * wp.dot(Cp, Cp):
+                                continue  # not collinear: no trisector at all
+                            xr = collinear_cut(A, ra, B, rb, C, rc, u)
+                            if xr[2] < wp.float64(0.0) or xr[1] < -wp.min(ra, wp.min(rb, rc)):
+                                continue
+                            if xr[1] > FAR_FACTOR * r_all:
+                                continue
+                            for s in range(2):
+                                sg = wp.float64(1.0)
+                                if s == 1:
+                                    sg = wp.float64(-1.0)
+                                p = A + xr[0] * u + sg * xr[2] * w
+                                y = wp.dot(p - p0, w)
+                                if y <= wp.float64(1.0e-12) * (ra + rb + wp.length(B - A) + wp.abs(t0)):
+                                    continue
+                                if y < best:
+                                    best = y
+                                    bc = c
+                                    bt = xr[1]
                             continue
                         # plane (p - A).v = 0 with p = o + t q1 + mu nh
                         m0 = -wp.dot(tri.o - A, v)
@@ -1312,13 +1365,22 @@ def seed_edges(
         c = int(r[0])
         if c >= 0:
             tri = make_trisector(A, radii[i], B, radii[j], centers[c], radii[c])
+            if tri.kind == TRI_NONE:
+                continue  # first contact on the line of i and j (a circle edge): another direction
             v = wp.normalize(wp.cross(u, w))
             m0 = -wp.dot(tri.o - A, v)
             roots = trisector_cut(tri, m0, wp.dot(tri.q1, v), wp.dot(tri.nh, v), wp.float64(1.0))
-            # pick the root found by the slide (closest radius)
+            # pick the root found by the slide: the one at its slide coordinate y (two roots can
+            # have the same radius, mirrored in the centres' plane when it holds the slide
+            # direction; only the one ahead in the slide is known to be empty)
             sel = 0
-            if wp.abs(roots[2] - r[1]) < wp.abs(roots[0] - r[1]):
-                sel = 1
+            if roots[2] != F64_INF:
+                y0 = F64_INF
+                if roots[0] != F64_INF:
+                    y0 = wp.abs(wp.dot(trisector_point(tri, roots[0], roots[1]) - p0, w) - r[3])
+                y1 = wp.abs(wp.dot(trisector_point(tri, roots[2], roots[3]) - p0, w) - r[3])
+                if y1 < y0:
+                    sel = 1
             out_c[i] = c
             out_t[i] = roots[2 * sel]
             out_p[i] = trisector_point(tri, roots[2 * sel], roots[2 * sel + 1])

@@ -139,6 +139,43 @@ def test_fcc_lattice_holes():
             assert set(near) <= set(d.neighbors(i))
 
 
+
+def _vertex_violations(d, c, r, tol=1e-8):
+    """Vertices that are not tangent to exactly their generators, or not empty (brute force)."""
+    bad = 0
+    for v in range(len(d.vertex_radii)):
+        f = np.linalg.norm(c - d.vertex_centers[v], axis=1) - r - d.vertex_radii[v]
+        f[hidden_mask(c, r)] = np.inf
+        tangent = set(np.nonzero(np.abs(f) <= tol * (1 + abs(d.vertex_radii[v])))[0].tolist())
+        bad += int(f.min() < -tol * (1 + abs(d.vertex_radii[v])) or tangent != set(d.vertex_generators(v).tolist()))
+    return bad
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_two_radius_cubic_lattice(seed):
+    # a cubic lattice with radii 0.3 / 0.45: a seed slide in a lattice plane met a third ball whose
+    # two tangent spheres are mirrored in that plane (same radius); the mirror image behind the
+    # slide, not empty, was taken as the seed and tracing ran away (700k bogus vertices)
+    rng = np.random.default_rng(seed)
+    c = lattice(5, "cubic")
+    r = rng.choice([0.3, 0.45], len(c))
+    d = voronoi.build(c, r)
+    assert len(d.vertex_radii) < 3 * len(c)
+    assert _vertex_violations(d, c, r) == 0
+    for i in range(len(c)):
+        axis = np.nonzero(np.abs(np.linalg.norm(c - c[i], axis=1) - 1.0) < 1e-9)[0]
+        assert set(axis) <= set(d.neighbors(i))
+    # a 12-ball crop of it against the oracle (which cannot solve coplanar quadruples: every one
+    # of its spheres must be ours, every extra one independently tangent and empty)
+    sub = np.array([70, 71, 75, 98, 100, 102, 113, 114, 115, 116, 117, 118])
+    cs = c[sub]
+    rs = np.random.default_rng(0).choice([0.3, 0.45], len(c))[sub]
+    ds = voronoi.build(cs, rs)
+    assert _vertex_violations(ds, cs, rs) == 0
+    q, P, T = brute_vertices(cs, rs)
+    ours = {tuple(np.round(np.r_[p, t], 7)) for p, t in zip(ds.vertex_centers, ds.vertex_radii)}
+    assert {tuple(np.round(np.r_[p, t], 7)) for p, t in zip(P, T)} <= ours
+
 def test_coplanar_centres():
     rng = np.random.default_rng(3)
     c = np.column_stack([rng.uniform(0, 5, (20, 2)), np.zeros(20)])

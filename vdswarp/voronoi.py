@@ -73,6 +73,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
@@ -1048,16 +1049,18 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     return np.unique(ids[is_new])
 
 
-def _merge_degenerate(table: _VertexTable, n: int):
-    """Group vertices that are the same empty sphere; returns (group id per vertex, groups)."""
+def _merge_degenerate(table: _VertexTable, n: int, rref: float):
+    """Group vertices that are the same empty sphere (centre and radius within ~1e-9 x (|t| +
+    ``rref``, the largest ball radius)); returns the group id (a member row) per vertex."""
     V = len(table.t)
     gid = np.arange(V)
     cand = np.nonzero(table.degenerate)[0]
     if len(cand) == 0:
         return gid
-    # include every vertex sharing a (rounded) sphere with a degenerate one
-    rscale = float(np.abs(table.t).max()) if len(table.t) else 1.0
-    tol = 1e-9 * (np.abs(table.t) + 1e-3 * rscale) + 1e-13 * np.abs(table.p).max(axis=1)
+    # include every vertex sharing a (rounded) sphere with a degenerate one. The length floor is
+    # the balls' scale, not the largest sphere's: a far sphere of 1e4 x the extent once made the
+    # tolerance ~1e-6 and merged two distinct vertices 2.5e-6 apart (random 100k set)
+    tol = 1e-9 * (np.abs(table.t) + rref) + 1e-13 * np.abs(table.p).max(axis=1)
     scale = tol * 4.0 + 1e-300
     # only vertices whose rounded sphere's hash another vertex shares can share a rounded sphere
     kall = np.round(np.column_stack([table.p, table.t]) / scale[:, None]).astype(np.int64)
@@ -1088,7 +1091,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     """The diagram from the traced table. With ``sort=False`` (when :func:`_unpermute` follows,
     which sorts and deduplicates anyway) vertices stay in table order and duplicate edges remain."""
     n = b.n
-    gid = _merge_degenerate(table, n)
+    gid = _merge_degenerate(table, n, max(b.rmax, 1e-3 * b.grid.spacing))
     if (gid == np.arange(len(gid))).all():
         reps, vid = gid, gid
     else:
@@ -1134,7 +1137,9 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         w = er[:, 4]
         dr = er[:, 5]
         v1 = np.where(w >= 0, newid[vid[np.maximum(w, 0)]], -1)
-        nondeg = ~((v0 == v1) & (w >= 0) & (table.degenerate[er[:, 3]]))
+        # an arc from a degenerate vertex back to it joins two quadruples of one empty sphere
+        # (zero length): not an edge, whichever quadruple it was traced from
+        nondeg = ~((v0 == v1) & (w >= 0) & (table.degenerate[er[:, 3]] | (deg[v0] > 4)))
         sw = (v1 >= 0) & (v1 < v0)
         lo = np.where(sw, v1, v0)
         hi = np.where(sw, v0, v1)
@@ -1300,10 +1305,36 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     if c.shape != d.centers.shape:
         raise ValueError(f"update: new_centers has shape {c.shape}, the diagram has {d.centers.shape}")
     t_start = time.perf_counter()
+    # degenerate vertices (five or more balls on one empty sphere): which of their quadruples the
+    # tracing reaches, and so their zero-length arcs and edges, depends on the order of the work;
+    # update equals build there only by being one (before, and when the new diagram has one)
     if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
         return build(c, r, device=d.device, threads=d.threads)
     n = len(r)
-    b = _Builder(c, r, d.device, threads=d.threads)
+    # work on the balls in grid order (cache locality, as build), report in the caller's order
+    perm = _spatial_order(c)
+    if (perm == np.arange(n)).all():
+        out = _update_sorted(d, c, r, d.device, d.threads, t_start, sort=True)
+    else:
+        inv = np.empty(n, dtype=np.int64)
+        inv[perm] = np.arange(n)
+        old = SimpleNamespace(centers=d.centers[perm], vertex_balls=np.sort(inv[d.vertex_balls], axis=1),
+                              vertex_centers=d.vertex_centers, vertex_radii=d.vertex_radii,
+                              edge_balls=np.sort(inv[d.edge_balls], axis=1), edge_vertices=d.edge_vertices)
+        out = _unpermute(_update_sorted(old, c[perm], r[perm], d.device, d.threads, t_start, sort=False),
+                         perm, c, r)
+    if (out.vertex_degree > 4).any():
+        return build(c, r, device=d.device, threads=d.threads)
+    out.threads = d.threads
+    out.seconds = time.perf_counter() - t_start
+    return out
+
+
+def _update_sorted(d, c, r, device, threads, t_start, sort):
+    """:func:`_update` on balls in the order of ``c`` (``d``: the old diagram's vertex and edge
+    arrays in that order)."""
+    n = len(r)
+    b = _Builder(c, r, device, threads=threads)
     hid = b.hidden_by >= 0
     vis = ~hid[d.vertex_balls].any(axis=1)
     quads = d.vertex_balls[vis]
@@ -1368,4 +1399,4 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     hint_p[wi[bad], sw[bad]] = kp[vi[bad]]
     hint_t[wi[bad], sw[bad]] = kt[vi[bad]]
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
-                      pretraced=pretraced, hints=(hint_p, hint_t))
+                      pretraced=pretraced, hints=(hint_p, hint_t), sort=sort)
