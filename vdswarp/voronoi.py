@@ -61,7 +61,9 @@ moved them and kept if still empty; every old edge between two kept vertices is 
 its expected end in a verifying mode (``trace_from`` with ``verify_end``: the two end balls cannot
 enter between two empty ends, so only the other balls are searched, in one certified segment);
 what fails, and every half-edge of a vertex met anew, is traced as in a build. The result is that
-of ``build``; the cost is ~0.7 x a build when every ball moves by up to 0.05 x its radius.
+of ``build``; the cost is ~0.7 x a build when every ball moves by up to 0.05 x its radius. Where
+the old or the new diagram has a degenerate vertex, ``update`` is a ``build`` (which quadruples of
+a degenerate sphere the tracing reaches, and so its edges, can depend on the order of the work).
 
 Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
 edge's triple, in a closed edge, and each seed pair. In degenerate input pairs that meet only in an
