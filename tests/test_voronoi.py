@@ -176,6 +176,22 @@ def test_two_radius_cubic_lattice(seed):
     ours = {tuple(np.round(np.r_[p, t], 7)) for p, t in zip(ds.vertex_centers, ds.vertex_radii)}
     assert {tuple(np.round(np.r_[p, t], 7)) for p, t in zip(P, T)} <= ours
 
+
+@pytest.mark.parametrize("seed", [1, 5])
+def test_update_on_partly_exact_lattice_equals_build(seed):
+    # half of a two-radius lattice exact (degenerate vertices), half moved: update must still
+    # equal build (it re-builds around degenerate vertices, whose edges depend on the work order)
+    rng = np.random.default_rng(seed)
+    c = lattice(5, "cubic")
+    r = rng.choice([0.3, 0.45], len(c))
+    d0 = voronoi.build(c, r)
+    for amp in (0.0, 1e-3, 0.05):
+        c2 = c + amp * rng.normal(size=c.shape)
+        c2[: len(c) // 2] = c[: len(c) // 2]
+        d1, d2 = d0.update(c2), voronoi.build(c2, r)
+        for name in ("vertex_balls", "vertex_degree", "edge_balls", "edge_vertices", "faces"):
+            np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
+
 def test_coplanar_centres():
     rng = np.random.default_rng(3)
     c = np.column_stack([rng.uniform(0, 5, (20, 2)), np.zeros(20)])
