@@ -1470,8 +1470,8 @@ def trace_from(
         tgw = trisector_tangent(tri, hint_t[i], wp.dot(pw - tri.o, tri.nh))
         if wp.dot(wp.normalize(pw - centers[vb]) - wp.normalize(pw - A), tgw) * dir < wp.float64(0.0):
             skip_end = vb
-    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess, D_hint,
-                     skip_end)
+    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
+                     D_hint, skip_end)
     if res.verified == 1:
         out_work[i] = wp.vec2i(res.nsolve, res.niter)
         flags = int(66)

@@ -423,7 +423,8 @@ def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN) -> list:
     return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
 
 
-def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: int, split_min: int = _SPLIT_MIN):
+def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: int,
+                  split_min: int = _SPLIT_MIN):
     """Launch ``kernel`` over m items split in parts (see :func:`_map_parts`); ``inputs[k]`` for k
     in ``sliced`` are per-item arrays (indexed by the thread id), given to each part as views."""
 
@@ -560,8 +561,8 @@ class _Builder:
         all_ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
         nearest = wp.zeros(n, dtype=int, device=d)
         gap = wp.zeros(n, dtype=wp.float64, device=d)
-        _launch_parts(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, all_ids, nearest, gap], (6,), d,
-                      self.threads)
+        _launch_parts(K.find_nearest, n, self.common()[:-1] + [self.grid.r_all, all_ids, nearest, gap],
+                      (6,), d, self.threads)
         if seed_ids is None:
             sid = all_ids
         else:
@@ -998,7 +999,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         w_coff = wp.array(coff.astype(np.int32), dtype=int, device=d)
         w_cidx = wp.array(cidx.astype(np.int32), dtype=int, device=d)
 
-        def walk(sl):
+        def walk(sl, w_ft=w_ft, w_fp=w_fp, w_coff=w_coff, w_cidx=w_cidx, ox=ox, op=op):
             a, z = sl.start, sl.stop
             _launch(K.walk_far_arcs, 3 * (z - a), [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, w_ft[a:z],
                                                    w_fp[a:z], T, w_coff[3 * a:3 * z + 1], w_cidx,
@@ -1358,8 +1359,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     _launch_parts(
         K.vertices_entered,
         len(pq),
-        [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
-         wp.array(pp, dtype=wp.vec3d, device=b.device), wp.array(pt, dtype=wp.float64, device=b.device), entered],
+        [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0, wp.array(pp, dtype=wp.vec3d, device=b.device),
+         wp.array(pt, dtype=wp.float64, device=b.device), entered],
         (6, 7, 8), b.device, b.threads,
     )
     ok = (entered.numpy() == 0) & (proot >= 0) & ~dup
@@ -1387,7 +1388,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     same_end = (f & 64) != 0
     full = ~same_end & (e == xb) & ((f & 33) == 0)
     scale = 1.0 + np.abs(kt[wi[full]]) + np.linalg.norm(kp[wi[full]] - kp[vi[full]], axis=1)
-    same_end[full] = (np.linalg.norm(p[full] - kp[wi[full]], axis=1) + np.abs(t[full] - kt[wi[full]])) <= 1.0e-7 * scale
+    miss = np.linalg.norm(p[full] - kp[wi[full]], axis=1) + np.abs(t[full] - kt[wi[full]])
+    same_end[full] = miss <= 1.0e-7 * scale
     queued = np.zeros((len(kt), 4), dtype=bool)
     queued[vi, sv] = True  # traced here, passed or not
     queued[wi[same_end], sw[same_end]] = True
