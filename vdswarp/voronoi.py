@@ -1314,8 +1314,9 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
         return build(c, r, device=d.device, threads=d.threads)
     n = len(r)
-    # work on the balls in grid order (cache locality, as build), report in the caller's order
-    perm = _spatial_order(c)
+    # large sets: work on the balls in grid order (cache locality, as build; 100k: 10.6 -> 10.0 s),
+    # report in the caller's order; below that the permutation costs more than it saves
+    perm = _spatial_order(c) if n >= 50_000 else np.arange(n)
     if (perm == np.arange(n)).all():
         out = _update_sorted(d, c, r, d.device, d.threads, t_start, sort=True)
     else:
