@@ -311,6 +311,20 @@ def test_update_after_translation_equals_build(seed):
     np.testing.assert_array_equal(d1.edge_vertices, d2.edge_vertices)
     np.testing.assert_array_equal(d1.faces, d2.faces)
 
+
+def test_update_in_grid_order_equals_build(monkeypatch):
+    # large sets are updated in grid order (a permutation of the balls), then mapped back
+    monkeypatch.setattr(voronoi, "_UPDATE_PERM_MIN", 0)
+    rng = np.random.default_rng(11)
+    c, r = random_set(rng, 3000, "overlapping")
+    d0 = voronoi.build(c, r)
+    step = rng.normal(size=c.shape)
+    c2 = c + (0.05 * r / np.linalg.norm(step, axis=1))[:, None] * step
+    d1, d2 = d0.update(c2), voronoi.build(c2, r)
+    for name in ("vertex_balls", "edge_balls", "edge_vertices", "edge_dirs", "faces", "hidden_by"):
+        np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
+    np.testing.assert_allclose(d1.vertex_centers, d2.vertex_centers, atol=1e-9)
+
 def test_edge_points_at_radius_are_empty_tangent_spheres():
     rng = np.random.default_rng(8)
     c, r = random_set(rng, 150, "overlapping")

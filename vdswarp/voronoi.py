@@ -756,6 +756,7 @@ def _triple_key(t3: np.ndarray, n: int) -> np.ndarray:
 
 
 CHUNK_MIN = 2000
+_UPDATE_PERM_MIN = 50_000  # update works in grid order from this many balls
 CHUNK_K = 8
 
 
@@ -1316,7 +1317,7 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     n = len(r)
     # large sets: work on the balls in grid order (cache locality, as build; 100k: 10.6 -> 10.0 s),
     # report in the caller's order; below that the permutation costs more than it saves
-    perm = _spatial_order(c) if n >= 50_000 else np.arange(n)
+    perm = _spatial_order(c) if n >= _UPDATE_PERM_MIN else np.arange(n)
     if (perm == np.arange(n)).all():
         out = _update_sorted(d, c, r, d.device, d.threads, t_start, sort=True)
     else:
