@@ -782,8 +782,8 @@ def _trace_all(
     dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
     triple gains a vertex with a new ball is traced again and its old edges are dropped.
     ``pretraced`` = (rows, slots, triples, e, p, t, flags): traces of prior half-edges already done
-    (by the caller; those half-edges must be queued). ``hints`` = (p (m, 4, 3), t (m, 4)): the
-    expected far end of each prior half-edge (t = inf: none), used to bound its first trace segment.
+    (by the caller; those half-edges must be queued). ``hints`` = (rows, slots, p (h, 3), t (h,)):
+    the expected far end of some prior half-edges, used to bound their first trace segment.
     """
     n = b.n
     table = _VertexTable(n)
@@ -800,15 +800,16 @@ def _trace_all(
         prior_ids, _ = table.lookup_or_add(pq, np.maximum(proot, 0), pp, pt, np.zeros(len(pq), bool))
         table.queued[prior_ids] = pqueued
         if hints is not None:
-            # expected ends by table row; the quadruple of a row may be sorted differently from
-            # the prior's (the same set), so slots are mapped by ball
+            # expected ends by table row and slot; the quadruple of a row may be sorted
+            # differently from the prior's (the same set), so slots are mapped by ball
+            h_rows, h_slots, h_p, h_t = hints
             hint_p = np.zeros((len(table.t), 4, 3))
             hint_t = np.full((len(table.t), 4), np.inf)
-            src = np.argsort(prior[0], axis=1)
-            dst = np.argsort(table.quads[prior_ids], axis=1)
-            rows = np.repeat(prior_ids, 4).reshape(-1, 4)
-            hint_p[rows, dst] = np.take_along_axis(hints[0], src[:, :, None], axis=1)
-            hint_t[rows, dst] = np.take_along_axis(hints[1], src, axis=1)
+            ball = prior[0][h_rows, h_slots]
+            trow = prior_ids[h_rows]
+            tslot = np.argmax(table.quads[trow] == ball[:, None], axis=1)
+            hint_p[trow, tslot] = h_p
+            hint_t[trow, tslot] = h_t
         if kept_edges is not None and len(kept_edges):
             ke = kept_edges.copy()
             ke[:, 3] = prior_ids[ke[:, 3]]
@@ -1400,9 +1401,6 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     bad = ~same_end
     pretraced = (vi[bad], sv[bad], tri[bad], e[bad], p[bad], t[bad], f[bad])
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint
-    hint_p = np.zeros((len(kt), 4, 3))
-    hint_t = np.full((len(kt), 4), np.inf)
-    hint_p[wi[bad], sw[bad]] = kp[vi[bad]]
-    hint_t[wi[bad], sw[bad]] = kt[vi[bad]]
+    hints = (wi[bad], sw[bad], kp[vi[bad]], kt[vi[bad]])
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
-                      pretraced=pretraced, hints=(hint_p, hint_t), sort=sort)
+                      pretraced=pretraced, hints=hints, sort=sort)
