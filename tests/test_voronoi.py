@@ -325,6 +325,20 @@ def test_update_in_grid_order_equals_build(monkeypatch):
         np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
     np.testing.assert_allclose(d1.vertex_centers, d2.vertex_centers, atol=1e-9)
 
+
+def test_update_keeps_vertexless_closed_edges():
+    # a closed edge whose three balls all have vertices elsewhere is found only by a seed: update
+    # seeded only balls left without a vertex and lost it (also with no motion at all)
+    c, r = read_balls(Path(__file__).parent / "data" / "near_line_52.xyzr")
+    d0 = voronoi.build(c, r)
+    assert len(d0.closed_edges) == 3
+    rng = np.random.default_rng(2)
+    for amp in (0.0, 0.01):
+        c2 = c + amp * np.median(r) * rng.normal(size=c.shape)
+        d1, d2 = d0.update(c2), voronoi.build(c2, r)
+        for name in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"):
+            np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
+
 def test_edge_points_at_radius_are_empty_tangent_spheres():
     rng = np.random.default_rng(8)
     c, r = random_set(rng, 150, "overlapping")

@@ -60,7 +60,8 @@ Update (``Diagram.update``, moved balls): the old vertices are re-solved where t
 moved them and kept if still empty; every old edge between two kept vertices is traced once towards
 its expected end in a verifying mode (``trace_from`` with ``verify_end``: the two end balls cannot
 enter between two empty ends, so only the other balls are searched, in one certified segment);
-what fails, and every half-edge of a vertex met anew, is traced as in a build. The result is that
+what fails, and every half-edge of a vertex met anew, is traced as in a build, and so are the
+seeds of all balls that do not land on a confirmed edge. The result is that
 of ``build``; the cost is ~0.7 x a build when every ball moves by up to 0.05 x its radius. Where
 the old or the new diagram has a degenerate vertex, ``update`` is a ``build`` (which quadruples of
 a degenerate sphere the tracing reaches, and so its edges, can depend on the order of the work).
@@ -571,7 +572,8 @@ class _Builder:
         out_p = wp.zeros(n, dtype=wp.vec3d, device=d)
         out_t = wp.zeros(n, dtype=wp.float64, device=d)
         if len(sid):
-            _launch(K.seed_edges, len(sid), self.common() + [sid, nearest, gap, out_c, out_p, out_t], d)
+            _launch_parts(K.seed_edges, len(sid), self.common() + [sid, nearest, gap, out_c, out_p, out_t], (6,), d,
+                          self.threads, split_min=256)
         nb = nearest.numpy().astype(np.int64)
         cc = out_c.numpy().astype(np.int64)
         i = np.nonzero(cc >= 0)[0]
@@ -1303,7 +1305,9 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
        ball there, the edge is unchanged: both half-edges are done, the vertex met is known.
        Otherwise the trace is an ordinary one (its hit is a new vertex or another known one).
     3. Every other half-edge (of a failed edge, to infinity, of a vertex met anew) is traced as in
-       ``build``, balls left without a kept vertex are seeded, and the walk at infinity runs.
+       ``build``; every ball is seeded as in a build (seeds find the vertex-less closed and
+       infinite edges), except that a seed on the triple of a confirmed edge is not traced, and
+       the walk at infinity runs.
     """
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
@@ -1373,7 +1377,6 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     kq, kp, kt = pq[ok], pp[ok], pt[ok]
     has_v = np.zeros(n, dtype=bool)
     has_v[kq.ravel()] = True
-    seed_pairs, st, sp, stt = b.seeds(np.nonzero(~has_v & ~hid)[0])
     # 2. old edges between two kept vertices: one trace each, from v towards the expected end w
     ev = d.edge_vertices
     fin = (ev[:, 0] >= 0) & (ev[:, 1] >= 0) & (ev[:, 0] != ev[:, 1])
@@ -1400,6 +1403,16 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
                             np.where((f[same_end] & 16) != 0, -1, 1)])
     bad = ~same_end
     pretraced = (vi[bad], sv[bad], tri[bad], e[bad], p[bad], t[bad], f[bad])
+    # seeds of every ball, as in a build (they are what finds vertex-less closed and infinite
+    # edges); a seed on the triple of a confirmed edge would only find known vertices: not traced
+    seed_pairs, st, sp, stt = b.seeds()
+    if len(st):
+        known = np.sort(_triple_key(tri[same_end], n))
+        sk = _triple_key(st, n)
+        pos_k = np.minimum(np.searchsorted(known, sk), max(len(known) - 1, 0))
+        on_known = (known[pos_k] == sk) if len(known) else np.zeros(len(sk), dtype=bool)
+        need = ~on_known | ~has_v[st[:, 0]]
+        st, sp, stt = st[need], sp[need], stt[need]
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint
     hints = (wi[bad], sw[bad], kp[vi[bad]], kt[vi[bad]])
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
