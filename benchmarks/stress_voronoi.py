@@ -8,6 +8,12 @@ alone is no failure), when the hidden balls differ, or when a non-degenerate ver
 exactly four edges. Separately: sets where a neighbour pair of an oracle vertex is not a face.
 
     python benchmarks/stress_voronoi.py --sets 50 --seed 1
+
+``--update A1,A2,...``: instead, ``Diagram.update`` against ``build`` of the moved set (moves of
+A x the median radius per ball, every third set also translated by about one radius): a set
+fails when vertices, edges, closed edges, faces or hidden balls differ.
+
+    python benchmarks/stress_voronoi.py --sets 25 --seed 7 --update 0,0.01,0.05
 """
 
 from __future__ import annotations
@@ -139,12 +145,40 @@ def failed(c, r):
     return "", lost
 
 
+_SAME = ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces", "hidden_by")
+
+
+def update_differs(c, r, rng, amps, translate) -> int:
+    """Moves of the set (one per amplitude) whose ``update`` differs from ``build``."""
+    d = voronoi.build(c, r)
+    scale = float(np.median(r)) if np.median(r) > 0 else 1.0
+    bad = 0
+    for amp in amps:
+        step = rng.normal(size=c.shape) * amp * scale
+        if translate:
+            step += rng.normal(size=3) * scale
+        c2 = c + step
+        du, db = d.update(c2), voronoi.build(c2, r)
+        bad += not all(np.array_equal(getattr(du, k), getattr(db, k)) for k in _SAME)
+    return bad
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sets", type=int, default=50, help="sets per regime")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--regimes", nargs="*", default=REGIMES)
+    ap.add_argument("--update", default="", help="compare update with build for these move amplitudes")
     a = ap.parse_args()
+    if a.update:
+        amps = [float(x) for x in a.update.split(",")]
+        print(f"{'regime':14s} {'sets':>5s} {'moves':>6s} {'update != build':>16s}")
+        for reg in a.regimes:
+            rng = np.random.default_rng([a.seed, REGIMES.index(reg)])
+            bad = sum(update_differs(*make(reg, rng, int(rng.integers(8, 60))), rng, amps, k % 3 == 0)
+                      for k in range(a.sets))
+            print(f"{reg:14s} {a.sets:5d} {a.sets * len(amps):6d} {bad:16d}", flush=True)
+        return 0
     print(f"{'regime':14s} {'sets':>5s} {'failed':>7s} {'lost-pair sets':>15s}  reasons")
     for reg in a.regimes:
         rng = np.random.default_rng([a.seed, REGIMES.index(reg)])  # independent of the other regimes
