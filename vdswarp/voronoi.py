@@ -483,67 +483,52 @@ class _Builder:
         return [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax, self.grid.r_all]
 
     def trace(self, triples, excl, p, t, dirs, hint_p=None, hint_t=None, verify_end=None):
+        """:func:`K.trace_from` over the half-edges (see there); returns (e, p, t, flags)."""
         m = len(triples)
         d = self.device
         if hint_t is None:
             hint_p = np.zeros((m, 3))
-            hint_t = np.full(m, 1.0e300)
+            hint_t = np.full(m, 1.0e300)  # F64_INF: no hint
         if verify_end is None:
             verify_end = np.full(m, -1, dtype=np.int64)
         if m == 0:
             self.last_work = np.zeros((0, 2), dtype=np.int32)
             return (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int32))
-
-        def run(sl):
-            k = sl.stop - sl.start
-            outs = [wp.zeros(k, dtype=int, device=d), wp.zeros(k, dtype=wp.vec3d, device=d),
-                    wp.zeros(k, dtype=wp.float64, device=d), wp.zeros(k, dtype=int, device=d),
-                    wp.zeros(k, dtype=wp.vec2i, device=d)]
-            _launch(
-                K.trace_from,
-                k,
-                self.common()
-                + [
-                    wp.array(triples[sl].astype(np.int32), dtype=wp.vec3i, device=d),
-                    wp.array(excl[sl].astype(np.int32), dtype=int, device=d),
-                    wp.array(p[sl], dtype=wp.vec3d, device=d),
-                    wp.array(t[sl], dtype=wp.float64, device=d),
-                    wp.array(dirs[sl], dtype=wp.float64, device=d),
-                    self.r_guess,
-                    wp.array(hint_p[sl], dtype=wp.vec3d, device=d),
-                    wp.array(hint_t[sl], dtype=wp.float64, device=d),
-                    wp.array(verify_end[sl].astype(np.int32), dtype=int, device=d),
-                ]
-                + outs,
-                d,
-            )
-            return [o.numpy() for o in outs]
-
-        parts = _map_parts(run, m, self.threads, split_min=128)
-        e, pp, tt, f, w = (np.concatenate([q[i] for q in parts]) for i in range(5))
+        outs = [wp.zeros(m, dtype=int, device=d), wp.zeros(m, dtype=wp.vec3d, device=d),
+                wp.zeros(m, dtype=wp.float64, device=d), wp.zeros(m, dtype=int, device=d),
+                wp.zeros(m, dtype=wp.vec2i, device=d)]
+        inputs = self.common() + [
+            wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d),
+            wp.array(excl.astype(np.int32), dtype=int, device=d),
+            wp.array(p, dtype=wp.vec3d, device=d),
+            wp.array(t, dtype=wp.float64, device=d),
+            wp.array(dirs, dtype=wp.float64, device=d),
+            self.r_guess,
+            wp.array(hint_p, dtype=wp.vec3d, device=d),
+            wp.array(hint_t, dtype=wp.float64, device=d),
+            wp.array(verify_end.astype(np.int32), dtype=int, device=d),
+        ] + outs
+        per_item = (6, 7, 8, 9, 10, 12, 13, 14, 15, 16, 17, 18, 19)
+        _launch_parts(K.trace_from, m, inputs, per_item, d, self.threads, split_min=128)
+        e, pp, tt, f, w = (o.numpy() for o in outs)
         self.work["solves"] = self.work.get("solves", 0) + int(w[:, 0].sum())
         self.work["traces"] = self.work.get("traces", 0) + m
         self.last_work = w
         return e.astype(np.int64), pp, tt, f
 
     def canonical(self, quads, p, t, jump_tol=1.0e-6):
+        """:func:`K.canonicalize_vertices`: (sorted quadruples, root key, centres, radii)."""
         m = len(quads)
         d = self.device
         if m == 0:
             return np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
-
-        def run(sl):
-            k = sl.stop - sl.start
-            outs = [wp.zeros(k, dtype=wp.vec4i, device=d), wp.zeros(k, dtype=int, device=d),
-                    wp.zeros(k, dtype=wp.vec3d, device=d), wp.zeros(k, dtype=wp.float64, device=d)]
-            _launch(K.canonicalize_vertices, k,
-                    [self.wc, self.wr, wp.array(quads[sl].astype(np.int32), dtype=wp.vec4i, device=d),
-                     wp.array(p[sl], dtype=wp.vec3d, device=d), wp.array(t[sl], dtype=wp.float64, device=d),
-                     float(jump_tol)] + outs, d)
-            return [o.numpy() for o in outs]
-
-        parts = _map_parts(run, m, self.threads)
-        qo, ro, po, to = (np.concatenate([q[i] for q in parts]) for i in range(4))
+        outs = [wp.zeros(m, dtype=wp.vec4i, device=d), wp.zeros(m, dtype=int, device=d),
+                wp.zeros(m, dtype=wp.vec3d, device=d), wp.zeros(m, dtype=wp.float64, device=d)]
+        inputs = [self.wc, self.wr, wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
+                  wp.array(p, dtype=wp.vec3d, device=d), wp.array(t, dtype=wp.float64, device=d),
+                  float(jump_tol)] + outs
+        _launch_parts(K.canonicalize_vertices, m, inputs, (2, 3, 4, 6, 7, 8, 9), d, self.threads)
+        qo, ro, po, to = (o.numpy() for o in outs)
         return qo.astype(np.int64), ro.astype(np.int64), po, to
 
     def add_hits(self, table, triples, e, p, t, f):
