@@ -298,6 +298,11 @@ def _csr_from_keys(n: int, key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return off, key - i * n
 
 
+def _vertex_key(q: np.ndarray, root: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(hi, lo) int64 key of canonical vertices: sorted quadruple q (m, 4) and root key (m,)."""
+    return q[:, 0] * n + q[:, 1], (q[:, 2] * n + q[:, 3]) * 2 + root
+
+
 class _VertexTable:
     """Growing table of canonical vertices, deduplicated by (quadruple, root).
 
@@ -335,10 +340,7 @@ class _VertexTable:
             self._buf[name] = nb
 
     def _key(self, q, root):
-        n = self.n
-        hi = q[:, 0] * n + q[:, 1]
-        lo = (q[:, 2] * n + q[:, 3]) * 2 + root
-        return hi, lo
+        return _vertex_key(q, root, self.n)
 
     def lookup_or_add(self, q, root, p, t, degenerate):
         """Ids of the given canonical vertices, adding new ones. Returns (ids, is_new_mask)."""
@@ -791,7 +793,7 @@ def _trace_all(
             # differently from the prior's (the same set), so slots are mapped by ball
             h_rows, h_slots, h_p, h_t = hints
             hint_p = np.zeros((len(table.t), 4, 3))
-            hint_t = np.full((len(table.t), 4), np.inf)
+            hint_t = np.full((len(table.t), 4), 1.0e300)  # F64_INF: no hint
             ball = prior[0][h_rows, h_slots]
             trow = prior_ids[h_rows]
             tslot = np.argmax(table.quads[trow] == ball[:, None], axis=1)
@@ -892,7 +894,7 @@ def _trace_all(
             hp = np.zeros((len(vq), 3))
             ht = np.full(len(vq), 1.0e300)
             hp[inr] = hint_p[vq[inr], slot[inr]]
-            ht[inr] = np.minimum(hint_t[vq[inr], slot[inr]], 1.0e300)
+            ht[inr] = hint_t[vq[inr], slot[inr]]
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
         _record_traces(b, table, edge_rec, vq, triples, e, p, t, f)
     b.rounds = rounds
@@ -1340,8 +1342,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[vis] + moved, d.vertex_radii[vis], jump_tol=1.0)
     # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
     # root: then neither is trusted (both are found again by tracing from their neighbours)
-    hi = pq[:, 0] * n + pq[:, 1]
-    lo = (pq[:, 2] * n + pq[:, 3]) * 2 + np.maximum(proot, 0)
+    hi, lo = _vertex_key(pq, np.maximum(proot, 0), max(n, 1))
     o = np.lexsort((lo, hi))
     same = (hi[o][1:] == hi[o][:-1]) & (lo[o][1:] == lo[o][:-1])
     dup = np.zeros(len(pq), dtype=bool)
@@ -1360,8 +1361,6 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
     kq, kp, kt = pq[ok], pp[ok], pt[ok]
-    has_v = np.zeros(n, dtype=bool)
-    has_v[kq.ravel()] = True
     # 2. old edges between two kept vertices: one trace each, from v towards the expected end w
     ev = d.edge_vertices
     fin = (ev[:, 0] >= 0) & (ev[:, 1] >= 0) & (ev[:, 0] != ev[:, 1])
@@ -1391,13 +1390,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     # seeds of every ball, as in a build (they are what finds vertex-less closed and infinite
     # edges); a seed on the triple of a confirmed edge would only find known vertices: not traced
     seed_pairs, st, sp, stt = b.seeds()
-    if len(st):
-        known = np.sort(_triple_key(tri[same_end], n))
-        sk = _triple_key(st, n)
-        pos_k = np.minimum(np.searchsorted(known, sk), max(len(known) - 1, 0))
-        on_known = (known[pos_k] == sk) if len(known) else np.zeros(len(sk), dtype=bool)
-        need = ~on_known | ~has_v[st[:, 0]]
-        st, sp, stt = st[need], sp[need], stt[need]
+    need = ~np.isin(_triple_key(st, n), _triple_key(tri[same_end], n))
+    st, sp, stt = st[need], sp[need], stt[need]
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint
     hints = (wi[bad], sw[bad], kp[vi[bad]], kt[vi[bad]])
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
