@@ -1472,22 +1472,12 @@ def trace_from(
             skip_end = vb
     res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
                      D_hint, skip_end)
-    if res.verified == 1:
-        out_work[i] = wp.vec2i(res.nsolve, res.niter)
-        flags = int(66)
-        if tri.kind == TRI_ELLIPSE:
-            flags = 68
-        if dir < wp.float64(0.0):
-            flags = flags | 16
-        out_e[i] = vb
-        out_t[i] = hint_t[i]
-        out_p[i] = hint_p[i]
-        out_flags[i] = flags
-        return
+    work = wp.vec2i(res.nsolve, res.niter)
     if res.verified == 2:
         res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
                          D_hint, -1)
-    out_work[i] = wp.vec2i(res.nsolve, res.niter)
+        work = work + wp.vec2i(res.nsolve, res.niter)
+    out_work[i] = work
     flags = int(2)
     if tri.kind == TRI_ELLIPSE:
         flags = 4
@@ -1495,7 +1485,12 @@ def trace_from(
         flags = flags | 16
     if res.far != 0:
         flags = flags | 32
-    if res.e >= 0:
+    if res.verified == 1:
+        out_e[i] = vb
+        out_t[i] = hint_t[i]
+        out_p[i] = hint_p[i]
+        flags = flags | 64
+    elif res.e >= 0:
         out_e[i] = res.e
         out_t[i] = res.t
         out_p[i] = trisector_point(tri, res.t, res.mu)
