@@ -40,6 +40,15 @@ def assert_same_vertices(d, c, r):
     np.testing.assert_array_equal(d.hidden, hidden_mask(c, r))
 
 
+def assert_same_diagram(d1, d2):
+    """Two diagrams of the same balls are identical (topology exactly, geometry to round-off)."""
+    for name in ("hidden_by", "vertex_balls", "vertex_degree", "vertex_gen_indices", "edge_balls",
+                 "edge_vertices", "edge_dirs", "closed_edges", "faces"):
+        np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name), err_msg=name)
+    np.testing.assert_allclose(d1.vertex_centers, d2.vertex_centers, atol=1e-9)
+    np.testing.assert_allclose(d1.vertex_radii, d2.vertex_radii, atol=1e-9)
+
+
 REGIMES = ["overlapping", "nonoverlapping", "ratio20"]
 
 
@@ -140,38 +149,34 @@ def test_fcc_lattice_holes():
 
 
 
-def _vertex_violations(d, c, r, tol=1e-8):
-    """Vertices that are not tangent to exactly their generators, or not empty (brute force)."""
-    bad = 0
-    for v in range(len(d.vertex_radii)):
-        f = np.linalg.norm(c - d.vertex_centers[v], axis=1) - r - d.vertex_radii[v]
-        f[hidden_mask(c, r)] = np.inf
-        tangent = set(np.nonzero(np.abs(f) <= tol * (1 + abs(d.vertex_radii[v])))[0].tolist())
-        bad += int(f.min() < -tol * (1 + abs(d.vertex_radii[v])) or tangent != set(d.vertex_generators(v).tolist()))
-    return bad
+def two_radius_lattice(seed):
+    """A 5^3 cubic lattice (spacing 1) with radii 0.3 or 0.45 at random."""
+    c = lattice(5, "cubic")
+    return c, np.random.default_rng(seed).choice([0.3, 0.45], len(c))
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_two_radius_cubic_lattice(seed):
-    # a cubic lattice with radii 0.3 / 0.45: a seed slide in a lattice plane met a third ball whose
-    # two tangent spheres are mirrored in that plane (same radius); the mirror image behind the
-    # slide, not empty, was taken as the seed and tracing ran away (700k bogus vertices)
-    rng = np.random.default_rng(seed)
-    c = lattice(5, "cubic")
-    r = rng.choice([0.3, 0.45], len(c))
+    # a seed slide in a lattice plane met a third ball whose two tangent spheres are mirrored in
+    # that plane (same radius); the mirror image behind the slide, not empty, was taken as the
+    # seed and tracing ran away (700k bogus vertices)
+    c, r = two_radius_lattice(seed)
     d = voronoi.build(c, r)
     assert len(d.vertex_radii) < 3 * len(c)
-    assert _vertex_violations(d, c, r) == 0
+    assert _empty_and_tangent(d, c, r, all_generators=True)
     for i in range(len(c)):
         axis = np.nonzero(np.abs(np.linalg.norm(c - c[i], axis=1) - 1.0) < 1e-9)[0]
         assert set(axis) <= set(d.neighbors(i))
-    # a 12-ball crop of it against the oracle (which cannot solve coplanar quadruples: every one
-    # of its spheres must be ours, every extra one independently tangent and empty)
+
+
+def test_two_radius_lattice_crop_against_the_oracle():
+    # 12 balls of the seed-0 lattice that ran away; the oracle cannot solve coplanar quadruples:
+    # every one of its spheres must be ours, every extra one independently tangent and empty
+    c, r = two_radius_lattice(0)
     sub = np.array([70, 71, 75, 98, 100, 102, 113, 114, 115, 116, 117, 118])
-    cs = c[sub]
-    rs = np.random.default_rng(0).choice([0.3, 0.45], len(c))[sub]
+    cs, rs = c[sub], r[sub]
     ds = voronoi.build(cs, rs)
-    assert _vertex_violations(ds, cs, rs) == 0
+    assert _empty_and_tangent(ds, cs, rs, all_generators=True)
     q, P, T = brute_vertices(cs, rs)
     ours = {tuple(np.round(np.r_[p, t], 7)) for p, t in zip(ds.vertex_centers, ds.vertex_radii)}
     assert {tuple(np.round(np.r_[p, t], 7)) for p, t in zip(P, T)} <= ours
@@ -181,16 +186,14 @@ def test_two_radius_cubic_lattice(seed):
 def test_update_on_partly_exact_lattice_equals_build(seed):
     # half of a two-radius lattice exact (degenerate vertices), half moved: update must still
     # equal build (it re-builds around degenerate vertices, whose edges depend on the work order)
+    c, r = two_radius_lattice(seed)
     rng = np.random.default_rng(seed)
-    c = lattice(5, "cubic")
-    r = rng.choice([0.3, 0.45], len(c))
     d0 = voronoi.build(c, r)
     for amp in (0.0, 1e-3, 0.05):
         c2 = c + amp * rng.normal(size=c.shape)
         c2[: len(c) // 2] = c[: len(c) // 2]
-        d1, d2 = d0.update(c2), voronoi.build(c2, r)
-        for name in ("vertex_balls", "vertex_degree", "edge_balls", "edge_vertices", "faces"):
-            np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
+        assert_same_diagram(d0.update(c2), voronoi.build(c2, r))
+
 
 def test_coplanar_centres():
     rng = np.random.default_rng(3)
@@ -282,11 +285,7 @@ def test_update_equals_build():
     step *= (0.05 * r / np.linalg.norm(step, axis=1))[:, None]
     d1 = d0.update(c + step)
     d2 = voronoi.build(c + step, r)
-    np.testing.assert_array_equal(d1.vertex_balls, d2.vertex_balls)
-    np.testing.assert_allclose(d1.vertex_radii, d2.vertex_radii, atol=1e-9)
-    np.testing.assert_array_equal(d1.faces, d2.faces)
-    np.testing.assert_array_equal(d1.edge_balls, d2.edge_balls)
-    np.testing.assert_array_equal(d1.edge_vertices, d2.edge_vertices)
+    assert_same_diagram(d1, d2)
     # the old vertices are re-used (re-solved, not re-found from seeds) and the expected ends bound
     # the traces: far fewer tangent solves than a build (once, every moved vertex was rejected and
     # update silently rebuilt from seeds)
@@ -304,12 +303,7 @@ def test_update_after_translation_equals_build(seed):
     d0 = voronoi.build(c, r)
     shift = rng.normal(size=3)
     c2 = c + 1.5 * shift / np.linalg.norm(shift) + 0.01 * rng.normal(size=c.shape)
-    d1 = d0.update(c2)
-    d2 = voronoi.build(c2, r)
-    np.testing.assert_array_equal(d1.vertex_balls, d2.vertex_balls)
-    np.testing.assert_array_equal(d1.edge_balls, d2.edge_balls)
-    np.testing.assert_array_equal(d1.edge_vertices, d2.edge_vertices)
-    np.testing.assert_array_equal(d1.faces, d2.faces)
+    assert_same_diagram(d0.update(c2), voronoi.build(c2, r))
 
 
 def test_update_in_grid_order_equals_build(monkeypatch):
@@ -320,10 +314,7 @@ def test_update_in_grid_order_equals_build(monkeypatch):
     d0 = voronoi.build(c, r)
     step = rng.normal(size=c.shape)
     c2 = c + (0.05 * r / np.linalg.norm(step, axis=1))[:, None] * step
-    d1, d2 = d0.update(c2), voronoi.build(c2, r)
-    for name in ("vertex_balls", "edge_balls", "edge_vertices", "edge_dirs", "faces", "hidden_by"):
-        np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
-    np.testing.assert_allclose(d1.vertex_centers, d2.vertex_centers, atol=1e-9)
+    assert_same_diagram(d0.update(c2), voronoi.build(c2, r))
 
 
 def test_update_keeps_vertexless_closed_edges():
@@ -335,9 +326,8 @@ def test_update_keeps_vertexless_closed_edges():
     rng = np.random.default_rng(2)
     for amp in (0.0, 0.01):
         c2 = c + amp * np.median(r) * rng.normal(size=c.shape)
-        d1, d2 = d0.update(c2), voronoi.build(c2, r)
-        for name in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"):
-            np.testing.assert_array_equal(getattr(d1, name), getattr(d2, name))
+        assert_same_diagram(d0.update(c2), voronoi.build(c2, r))
+
 
 def test_edge_points_at_radius_are_empty_tangent_spheres():
     rng = np.random.default_rng(8)
@@ -394,17 +384,20 @@ def test_mixed_radii_one_to_fifteen():
         assert_same_vertices(d, c, r)
 
 
-def _empty_and_tangent(d, c, r):
+def _empty_and_tangent(d, c, r, all_generators=False):
     """Brute force, independent of the tracing: every vertex sphere is tangent to its generators
-    and no other ball enters it."""
+    and no other ball enters it (``all_generators``: nor touches it -- a degenerate vertex lists
+    every tangent ball). Hidden balls are ignored."""
     sc = 1.0 + np.abs(d.vertex_radii) + r.max()
     dist = np.linalg.norm(c[None, :, :] - d.vertex_centers[:, None, :], axis=2) - r[None, :] - d.vertex_radii[:, None]
+    dist[:, hidden_mask(c, r)] = np.inf
     gen = np.zeros_like(dist, dtype=bool)
     for v in range(len(d.vertex_radii)):
         gen[v, d.vertex_generators(v)] = True
     tang = np.where(gen, np.abs(dist), 0.0).max(axis=1)
     other = np.where(gen, np.inf, dist).min(axis=1)
-    return (tang <= 1e-6 * sc).all() and (other >= -1e-7 * sc).all()
+    floor = 1e-7 * sc if all_generators else -1e-7 * sc
+    return bool((tang <= 1e-6 * sc).all() and (other > floor).all())
 
 
 def _four_edge_ends(d):
