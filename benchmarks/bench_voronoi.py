@@ -6,6 +6,10 @@ the ball sets in ../shared/data/balls, plus the cost of ``update`` after a small
 
     python benchmarks/bench_voronoi.py                      # 1k, 10k, 100k + proteins, CPU
     python benchmarks/bench_voronoi.py --sizes 1000000 --device cuda:0 --no-files
+    python benchmarks/bench_voronoi.py --sizes --no-files --update-sizes 10000 100000 --breakdown
+
+``--breakdown``: for the update cases, the seconds spent in each Warp kernel during ``update``
+(wall time of its launches) and the rest (numpy and Python).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BALLS = ROOT.parent / "shared" / "data" / "balls"
 
 
-def one_case(spec: str, device: str, repeat: int, threads: int = 1) -> dict:
+def one_case(spec: str, device: str, repeat: int, threads: int = 1, breakdown: bool = False) -> dict:
     import resource
 
     import numpy as np
@@ -50,9 +54,22 @@ def one_case(spec: str, device: str, repeat: int, threads: int = 1) -> dict:
         rng = np.random.default_rng(1)
         step = rng.normal(size=c.shape)
         step *= (0.05 * r * rng.uniform(0, 1, len(r)) / np.linalg.norm(step, axis=1))[:, None]
+        kernels = {}
+        if breakdown:
+            launch = voronoi._launch
+
+            def timed(kernel, dim, inputs, dev):
+                t1 = time.perf_counter()
+                launch(kernel, dim, inputs, dev)
+                kernels[kernel.key] = kernels.get(kernel.key, 0.0) + time.perf_counter() - t1
+
+            voronoi._launch = timed
         t0 = time.perf_counter()
         d2 = d.update(c + step)
         out["update_seconds"] = time.perf_counter() - t0
+        if breakdown:
+            voronoi._launch = launch
+            out["update_kernels"] = kernels
         t0 = time.perf_counter()
         d3 = voronoi.build(c + step, r, device=device, threads=threads)
         out["rebuild_seconds"] = time.perf_counter() - t0
@@ -72,17 +89,20 @@ def main() -> int:
                     help="CPU threads for the tracing kernels (the issue's targets are for one)")
     ap.add_argument("--no-files", action="store_true", help="skip the ball files of ../shared/data/balls")
     ap.add_argument("--no-update", action="store_true")
+    ap.add_argument("--update-sizes", type=int, nargs="*", default=[10000],
+                    help="random set sizes for the update case (moves of up to 0.05 r)")
+    ap.add_argument("--breakdown", action="store_true", help="kernel seconds of each update")
     ap.add_argument("--json", help="also write the rows as JSON here")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case:
-        print(json.dumps(one_case(a.case, a.device, a.repeat, a.threads)))
+        print(json.dumps(one_case(a.case, a.device, a.repeat, a.threads, a.breakdown)))
         return 0
     cases = [f"random:{n}" for n in a.sizes]
     if not a.no_files and BALLS.is_dir():
         cases += [str(p) for p in sorted(BALLS.glob("*.xyzr"))]
     if not a.no_update:
-        cases.append("update:10000")
+        cases += [f"update:{n}" for n in a.update_sizes]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     rows = []
     print(f"device {a.device}, {a.threads} thread(s); one process per case (peak RSS of that process)")
@@ -90,7 +110,7 @@ def main() -> int:
     for spec in cases:
         r = subprocess.run(
             [sys.executable, __file__, "--case", spec, "--device", a.device, "--repeat", str(a.repeat),
-             "--threads", str(a.threads)],
+             "--threads", str(a.threads)] + (["--breakdown"] if a.breakdown else []),
             capture_output=True, text=True, env=env,
         )
         if r.returncode != 0:
@@ -105,6 +125,11 @@ def main() -> int:
             print(f"{'  update after moves <= 0.05 r':34s} {'':8s} {'':9s} {row['update_seconds']:9.3f}"
                   f"   ratio to rebuild {row['update_seconds'] / row['rebuild_seconds']:.2f},"
                   f" equals build: {row['update_equals_build']}")
+            for k, sec in sorted(row.get("update_kernels", {}).items(), key=lambda kv: -kv[1]):
+                print(f"    {k:30s} {sec:9.3f}")
+            if row.get("update_kernels"):
+                rest = row["update_seconds"] - sum(row["update_kernels"].values())
+                print(f"    {'(numpy and Python)':30s} {rest:9.3f}")
     sizes = {r["balls"]: r["seconds"] for r in rows if r["case"].startswith("random:")}
     if 10000 in sizes and 100000 in sizes:
         print(f"time ratio 100k / 10k: {sizes[100000] / sizes[10000]:.1f}")
