@@ -311,6 +311,7 @@ def test_update_in_grid_order_equals_build(monkeypatch):
     monkeypatch.setattr(voronoi, "_UPDATE_PERM_MIN", 0)
     rng = np.random.default_rng(11)
     c, r = random_set(rng, 3000, "overlapping")
+    assert not (voronoi._spatial_order(c) == np.arange(len(c))).all()  # the permuted path runs
     d0 = voronoi.build(c, r)
     step = rng.normal(size=c.shape)
     c2 = c + (0.05 * r / np.linalg.norm(step, axis=1))[:, None] * step
