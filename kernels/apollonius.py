@@ -65,7 +65,12 @@ class BallGrid:
     """Uniform grid over the ball centres, cell lists in CSR form.
 
     ``cell_start`` has ``nx*ny*nz + 1`` entries; balls of cell c are
-    ``cell_balls[cell_start[c]:cell_start[c+1]]``.
+    ``cell_balls[cell_start[c]:cell_start[c+1]]``. ``cell_lo/cell_hi[c]``: the bounding box of
+    those balls (centres +- radii; lo > hi for an empty cell); ``block_lo/block_hi`` the same for
+    the blocks of 4 x 4 x 4 cells (block (ib, jb, kb) at ``(kb * nby + jb) * nbx + ib``, nbx =
+    ceil(nx / 4)). The distance from a point to a cell's ball box bounds the distance to each of
+    its balls from below (|P - c_x| - r_x >= that distance), without the radius slack of the
+    centre box: used where that slack is the whole signal (the walk at infinity under a flat bed).
     """
 
     lower: wp.vec3d
@@ -75,6 +80,10 @@ class BallGrid:
     nz: int
     cell_start: wp.array(dtype=int)
     cell_balls: wp.array(dtype=int)
+    cell_lo: wp.array(dtype=wp.vec3d)
+    cell_hi: wp.array(dtype=wp.vec3d)
+    block_lo: wp.array(dtype=wp.vec3d)
+    block_hi: wp.array(dtype=wp.vec3d)
 
 
 @wp.func
@@ -1387,6 +1396,87 @@ def seed_edges(
             return
 
 
+@wp.func
+def hull_clear(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    a: int,
+    b: int,
+    c: int,
+    skip0: int,
+    skip1: int,
+    tri: Trisector,
+    s0: wp.float64,
+    dir: wp.float64,
+    D: wp.float64,
+    t0: wp.float64,
+    mu0: wp.float64,
+    t_cap: wp.float64,
+    reach_cap: wp.float64,
+) -> bool:
+    """True if no ball but a, b, c, ``skip0``, ``skip1`` can enter a sphere of the arc from s0,
+    D along dir: the cheap certificate of a verified edge (a diagram update, see trace_from).
+
+    The arc is one piece: in the (t, mu) plane it lies in the triangle of its ends and end
+    tangents, or in its (t, mu) rectangle (:func:`piece_hull`); a ball can enter one of its
+    spheres only where the linear form of :func:`corner_in` is negative at a corner. Every ball
+    the four corner spheres can reach is tested; False (unknown: trace in full) at the first
+    that passes, or where the arc is not a short convex piece (an ellipse arc over pi / 2, a
+    radius above ``t_cap``, a corner reach above ``reach_cap``)."""
+    zero = wp.float64(0.0)
+    if tri.kind == TRI_ELLIPSE and D > wp.float64(1.5707963267948966):
+        return False
+    send = s0 + dir * D
+    t1 = trisector_t_at(tri, send)
+    mu1 = trisector_mu_at(tri, send)
+    R = range_on_arc(tri, s0, dir, D, t0, t1, mu0, mu1)
+    if R[1] > t_cap:
+        return False
+    A = centers[a]
+    ra = radii[a]
+    M = corner_table(tri, A, ra, piece_hull(tri, s0, dir, wp.float64(4.0) * D, 0, t0, mu0, t1, mu1, R))
+    Dl = corner_excess(A, ra, M)
+    lo = wp.vec3d(F64_INF, F64_INF, F64_INF)
+    hi = -lo
+    for k in range(4):
+        tc = M[k][3]
+        rr = wp.max(tc * tc, (rmax + tc) * (rmax + tc)) + Dl[k]
+        if rr > zero:
+            reach = wp.sqrt(rr)
+            if reach > reach_cap:
+                return False
+            pc = wp.vec3d(M[k][0], M[k][1], M[k][2])
+            lo = wp.min(lo, pc - wp.vec3d(reach, reach, reach))
+            hi = wp.max(hi, pc + wp.vec3d(reach, reach, reach))
+    if lo[0] > hi[0]:
+        return True
+    lo = lo - g.lower
+    hi = hi - g.lower
+    i0 = cell_coord(g, lo[0], g.nx)
+    j0 = cell_coord(g, lo[1], g.ny)
+    k0 = cell_coord(g, lo[2], g.nz)
+    i1 = cell_coord(g, hi[0], g.nx)
+    j1 = cell_coord(g, hi[1], g.ny)
+    k1 = cell_coord(g, hi[2], g.nz)
+    for kk in range(k0, k1 + 1):
+        for jj in range(j0, j1 + 1):
+            for ii in range(i0, i1 + 1):
+                clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
+                if not corner_cell(M, Dl, clo, clo + wp.vec3d(g.h, g.h, g.h), rmax):
+                    continue
+                cell = (kk * g.ny + jj) * g.nx + ii
+                for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                    e = g.cell_balls[q]
+                    if e == a or e == b or e == c or e == skip0 or e == skip1 or active[e] == 0:
+                        continue
+                    if corner_in(M, Dl, centers[e], radii[e]):
+                        return False
+    return True
+
+
 @wp.kernel
 def trace_from(
     g: BallGrid,
@@ -1470,8 +1560,15 @@ def trace_from(
         tgw = trisector_tangent(tri, hint_t[i], wp.dot(pw - tri.o, tri.nh))
         if wp.dot(wp.normalize(pw - centers[vb]) - wp.normalize(pw - A), tgw) * dir < wp.float64(0.0):
             skip_end = vb
-    res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
-                     D_hint, skip_end)
+    res = TraceResult()
+    res.e = -1
+    if skip_end >= 0 and hull_clear(g, centers, radii, active, rmax, a, b, c, d, skip_end, tri, s0, dir,
+                                    D_hint, t0, mu0, FAR_FACTOR * r_all,
+                                    wp.float64(4.0) * (r_guess + rmax)):
+        res.verified = 1  # the one-piece certificate: no solve needed
+    else:
+        res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
+                         D_hint, skip_end)
     work = wp.vec2i(res.nsolve, res.niter)
     if res.verified == 2:
         res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
@@ -1998,6 +2095,13 @@ def far_hit(
     return dl - TWO_PI * wp.floor(dl / TWO_PI)
 
 
+@wp.func
+def far_rate_w(lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, u: wp.vec3d) -> wp.float64:
+    """An upper bound of the distance from the axis (A, unit u) over the box [lo, hi]."""
+    dc = wp.float64(0.5) * (lo + hi) - A
+    return wp.length(dc - wp.dot(dc, u) * u) + wp.float64(0.5) * wp.length(hi - lo)
+
+
 @wp.kernel
 def walk_far_arcs(
     g: BallGrid,
@@ -2087,35 +2191,41 @@ def walk_far_arcs(
         for kb in range(nbz):
             for jb in range(nby):
                 for ib in range(nbx):
-                    blo = g.lower + g.h * wp.vec3d(wp.float64(ib * 4), wp.float64(jb * 4), wp.float64(kb * 4))
-                    bhi = blo + wp.vec3d(wp.float64(4.0) * g.h, wp.float64(4.0) * g.h, wp.float64(4.0) * g.h)
-                    # lower bound of the slack at the start of any ball centred in the block
-                    slack = wp.sqrt(box_dist2(blo, bhi, P0)) - T - rmax
+                    bid = (kb * nby + jb) * nbx + ib
+                    blo = g.block_lo[bid]
+                    bhi = g.block_hi[bid]
+                    if blo[0] > bhi[0]:
+                        continue  # no balls
+                    # lower bound of the slack at the start of any ball of the block (its ball box)
+                    slack = wp.sqrt(box_dist2(blo, bhi, P0)) - T
                     if ps == 0 and slack > near:
                         continue
                     if ps == 1 and slack <= near:
                         continue
-                    bc = wp.float64(0.5) * (blo + bhi)
-                    dc = bc - A
-                    wmax = wp.length(dc - wp.dot(dc, u) * u) + wp.float64(3.4641016151377544) * g.h + rmax
-                    if slack > best * wmax * rate_f:
+                    if slack > best * far_rate_w(blo, bhi, A, u) * rate_f:
                         continue
                     for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
                         for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
                             for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
-                                clo = g.lower + g.h * wp.vec3d(wp.float64(ii), wp.float64(jj), wp.float64(kk))
-                                chi = clo + wp.vec3d(g.h, g.h, g.h)
-                                cs = wp.sqrt(box_dist2(clo, chi, P0)) - T - rmax
-                                cd = wp.float64(0.5) * (clo + chi) - A
-                                cw = wp.length(cd - wp.dot(cd, u) * u) + wp.float64(0.8660254037844386) * g.h
-                                if cs > best * cw * rate_f:
-                                    continue
                                 cell = (kk * g.ny + jj) * g.nx + ii
+                                clo = g.cell_lo[cell]
+                                chi = g.cell_hi[cell]
+                                if clo[0] > chi[0]:
+                                    continue
+                                cs = wp.sqrt(box_dist2(clo, chi, P0)) - T
+                                if cs > best * far_rate_w(clo, chi, A, u) * rate_f:
+                                    continue
                                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                                     x = g.cell_balls[q]
                                     if x == a or x == b or x == c or active[x] == 0:
                                         continue
-                                    dl = far_hit(centers[x], radii[x], A, ra, m, e1, e2, rho, T, dir)
+                                    X = centers[x]
+                                    rx = radii[x]
+                                    dx = X - A
+                                    wx = wp.length(dx - wp.dot(dx, u) * u) + rx
+                                    if wp.length(X - P0) - rx - T > best * wx * rate_f:
+                                        continue  # cannot be met before the best so far
+                                    dl = far_hit(X, rx, A, ra, m, e1, e2, rho, T, dir)
                                     if dl < best:
                                         best = dl
                                         best_x = x

@@ -17,23 +17,18 @@ __all__ = ["__version__"]
 
 def _map_source_kernels() -> None:
     """In a source checkout ``kernels/`` sits beside ``vdswarp/``; the installed distribution maps it
-    to ``vdswarp.kernels``. Make the same import path work when the source tree shadows the install."""
+    to ``vdswarp.kernels``. A source tree always uses its own ``kernels/``, also where it shadows an
+    install of another checkout (whose kernels would not match this tree's Python)."""
     if "vdswarp.kernels" in _sys.modules:
         return
     here = _Path(__file__).resolve().parent
-    if (here / "kernels").is_dir():
-        return
-    try:
-        if _ilu.find_spec("vdswarp.kernels") is not None:
-            return
-    except (ImportError, ValueError):
-        pass
     src = here.parent / "kernels" / "__init__.py"
-    if src.is_file():
-        spec = _ilu.spec_from_file_location("vdswarp.kernels", src, submodule_search_locations=[str(src.parent)])
-        mod = _ilu.module_from_spec(spec)
-        _sys.modules["vdswarp.kernels"] = mod
-        spec.loader.exec_module(mod)
+    if (here / "kernels").is_dir() or not src.is_file():
+        return  # an installed wheel (vdswarp/kernels) or no source tree: the normal import
+    spec = _ilu.spec_from_file_location("vdswarp.kernels", src, submodule_search_locations=[str(src.parent)])
+    mod = _ilu.module_from_spec(spec)
+    _sys.modules["vdswarp.kernels"] = mod
+    spec.loader.exec_module(mod)
 
 
 _map_source_kernels()

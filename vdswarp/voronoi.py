@@ -129,8 +129,33 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     a_balls = wp.array(order.astype(np.int32), dtype=int, device=device)
     g.cell_start = a_start
     g.cell_balls = a_balls
+    boxes = _ball_boxes(centers, radii, cell, order, counts, dims)
+    g.cell_lo, g.cell_hi, g.block_lo, g.block_hi = (wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
     r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max())
-    return _Grid(g, (a_start, a_balls), float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
+    arrays = (a_start, a_balls, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi)
+    return _Grid(g, arrays, float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
+
+
+def _ball_boxes(centers, radii, cell, order, counts, dims):
+    """Bounding boxes of the balls (centre +- radius) of every grid cell and of every block of
+    4 x 4 x 4 cells (:class:`BallGrid`); an empty cell or block has lo = +inf, hi = -inf."""
+    nc = int(np.prod(dims))
+    lo = np.full((nc, 3), np.inf)
+    hi = np.full((nc, 3), -np.inf)
+    full = np.nonzero(counts)[0]
+    if len(full):
+        first = np.concatenate([[0], np.cumsum(counts[full])[:-1]])
+        r = radii[order][:, None]
+        lo[full] = np.minimum.reduceat(centers[order] - r, first, axis=0)
+        hi[full] = np.maximum.reduceat(centers[order] + r, first, axis=0)
+    nb = (np.asarray(dims) + 3) // 4
+    ijk = np.stack(np.unravel_index(np.arange(nc), (dims[2], dims[1], dims[0]))[::-1], axis=1) // 4
+    block = (ijk[:, 2] * nb[1] + ijk[:, 1]) * nb[0] + ijk[:, 0]
+    blo = np.full((int(np.prod(nb)), 3), np.inf)
+    bhi = np.full((int(np.prod(nb)), 3), -np.inf)
+    np.minimum.at(blo, block[full], lo[full])
+    np.maximum.at(bhi, block[full], hi[full])
+    return lo, hi, blo, bhi
 
 
 # ----------------------------------------------------------------------------------------------
