@@ -606,6 +606,74 @@ def corner_cell(m: wp.mat44d, dl: wp.vec4d, lo: wp.vec3d, hi: wp.vec3d, rmax: wp
 
 
 @wp.func
+def far_form_in(m: wp.mat44d, E: wp.vec3d, re: wp.float64, A: wp.vec3d, ra: wp.float64) -> bool:
+    """:func:`corner_in` for corners of huge radius (the tail of an unbounded edge up to the far
+    radius): the linear form written as (E - A).(E + A - 2p) - (re - ra)(re + ra + 2t), which
+    keeps its digits where |E - p|^2 and (re + t)^2 cancel; a ball within 1e-12 (relative) of
+    the boundary passes."""
+    for k in range(4):
+        pc = wp.vec3d(m[k][0], m[k][1], m[k][2])
+        tc = m[k][3]
+        u = E - A
+        v = E + A - wp.float64(2.0) * pc
+        w = re + ra + wp.float64(2.0) * tc
+        L = wp.dot(u, v) - (re - ra) * w
+        tol = wp.float64(1.0e-12) * (wp.length(u) + wp.abs(re - ra)) * (wp.length(v) + wp.abs(w))
+        if L < tol:
+            return True
+    return False
+
+
+@wp.func
+def far_form_cell(m: wp.mat44d, lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, ra: wp.float64, rmax: wp.float64) -> bool:
+    """Cell version of :func:`far_form_in` (centre in [lo, hi], radius in [0, rmax], corner radii
+    t > 0): the form is |E - p|^2 - |A - p|^2 - (re - ra)(re + ra + 2t), smallest at the box point
+    nearest p and at re = rmax; a margin of 1e-12 of the squares covers their cancellation."""
+    for k in range(4):
+        pc = wp.vec3d(m[k][0], m[k][1], m[k][2])
+        tc = m[k][3]
+        dA = A - pc
+        da2 = wp.dot(dA, dA)
+        L = box_dist2(lo, hi, pc) - da2 - (rmax - ra) * (rmax + ra + wp.float64(2.0) * tc)
+        tol = wp.float64(1.0e-12) * (da2 + (rmax + ra + tc) * (rmax + ra + tc))
+        if L < tol:
+            return True
+    return False
+
+
+@wp.func
+def corner_ballbox(m: wp.mat44d, A: wp.vec3d, ra: wp.float64, blo: wp.vec3d, bhi: wp.vec3d, rmax: wp.float64) -> bool:
+    """:func:`corner_cell` for the balls of a cell given their bounding box [blo, bhi] (centres
+    +- radii, :class:`BallGrid`): with d the distance from a corner p to that box, each ball has
+    |E - p| >= d + re, so the linear form is at least d^2 - t^2 - dl + 2 re (d - t) (re = 0 or
+    rmax, whichever is smaller; p outside the box, so outside each ball). Unlike the centre box it has no slack of rmax in the normal
+    direction: a cell of balls resting on a plane is cut by a huge sphere below it (a margin of
+    1e-12 of the squares covers their cancellation)."""
+    for k in range(4):
+        pc = wp.vec3d(m[k][0], m[k][1], m[k][2])
+        tc = m[k][3]
+        dA = pc - A
+        da2 = wp.dot(dA, dA)
+        d2 = box_dist2(blo, bhi, pc)
+        if d2 <= wp.float64(0.0):
+            return True  # p may lie inside a ball: |E - p| >= d + re need not hold
+        d = wp.sqrt(d2)
+        L = d2 - da2 + ra * ra + wp.float64(2.0) * ra * tc
+        if d < tc:
+            L = L + wp.float64(2.0) * rmax * (d - tc)
+        if L < wp.float64(1.0e-12) * (da2 + d2 + (wp.abs(ra) + wp.abs(tc)) * (wp.abs(ra) + wp.abs(tc))):
+            return True
+    return False
+
+
+@wp.func
+def near_ballbox(blo: wp.vec3d, bhi: wp.vec3d, S: wp.vec4d) -> bool:
+    """Can a ball with bounding box in [blo, bhi] meet the ball S? (its distance from S's centre
+    is at least the box's)"""
+    return box_dist2(blo, bhi, wp.vec3d(S[0], S[1], S[2])) <= S[3] * S[3]
+
+
+@wp.func
 def region_bits(
     lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d,
     RA2: wp.float64, RB2: wp.float64, RC2: wp.float64,
@@ -632,6 +700,39 @@ def region_bits(
                 or box_max_dot(lo, hi, n2) - h2 > k2s * ra - wp.max(k2s, zero) * rmax):
             bits = bits | 2
     return bits
+
+
+@wp.func
+def refine_bits(
+    bits: int, lo: wp.vec3d, hi: wp.vec3d, blo: wp.vec3d, bhi: wp.vec3d, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d,
+    RAb2: wp.float64, RBb2: wp.float64, RCb2: wp.float64,
+    S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d,
+    big0: bool, big1: bool, big2: bool, big3: bool,
+    M0: wp.mat44d, M1: wp.mat44d, M2: wp.mat44d, M3: wp.mat44d, D0: wp.vec4d, D1: wp.vec4d, D2: wp.vec4d,
+    D3: wp.vec4d, rmax: wp.float64, ra: wp.float64, MT: wp.mat44d, far_hull: bool,
+) -> int:
+    """:func:`region_bits` cut further by the box of the cell's balls [blo, bhi] (centres +- radii),
+    for segments with a big piece or a tail: with huge spheres the radius slack rmax of the centre
+    box is the whole signal (a bed of balls resting on a plane, the spheres below it). Each test
+    is a necessary condition, so a bit survives only if both boxes pass."""
+    if blo[0] > bhi[0]:
+        return 0  # no balls
+    out = int(0)
+    if (bits & 1) != 0:
+        if box_dist2(blo, bhi, A) <= RAb2 and box_dist2(blo, bhi, B) <= RBb2 and box_dist2(blo, bhi, C) <= RCb2:
+            if ((cell_near(lo, hi, S0, rmax) and (not big0 or (near_ballbox(blo, bhi, S0) and corner_cell(M0, D0, lo, hi, rmax)
+                                                                and corner_ballbox(M0, A, ra, blo, bhi, rmax))))
+                    or (cell_near(lo, hi, S1, rmax) and (not big1 or (near_ballbox(blo, bhi, S1) and corner_cell(M1, D1, lo, hi, rmax)
+                                                                       and corner_ballbox(M1, A, ra, blo, bhi, rmax))))
+                    or (cell_near(lo, hi, S2, rmax) and (not big2 or (near_ballbox(blo, bhi, S2) and corner_cell(M2, D2, lo, hi, rmax)
+                                                                       and corner_ballbox(M2, A, ra, blo, bhi, rmax))))
+                    or (cell_near(lo, hi, S3, rmax) and (not big3 or (near_ballbox(blo, bhi, S3) and corner_cell(M3, D3, lo, hi, rmax)
+                                                                       and corner_ballbox(M3, A, ra, blo, bhi, rmax))))):
+                out = 1
+    if (bits & 2) != 0:
+        if not far_hull or (far_form_cell(MT, lo, hi, A, ra, rmax) and corner_ballbox(MT, A, ra, blo, bhi, rmax)):
+            out = out | 2
+    return out
 
 
 @wp.func
@@ -915,6 +1016,8 @@ def trace_edge(
         k1s = zero
         k2s = zero
         Papex = trisector_point(tri, t_end, mu_end)
+        MT = wp.mat44d()
+        far_hull = bool(False)
         if tail:
             k1s = mu_end / (tri.alpha * t_end + tri.beta) * dir
             k2s = one / wp.sqrt(tri.alpha)
@@ -922,6 +1025,17 @@ def trace_edge(
             n2 = dir * tri.nh + k2s * tri.q1
             h1 = wp.dot(n1, A)
             h2 = wp.dot(n2, A)
+            # the tail up to the far radius (roots past it are dropped) also lies in the hull of
+            # that one convex piece: a ball must pass both tests (the wedge alone lets through
+            # every ball nearly tangent to the limiting half-space: a flat bed of balls)
+            gF = (tri.alpha * t_far + two * tri.beta) * t_far + tri.gamma
+            sF = dir * wp.sqrt(wp.max(gF, zero))
+            DT = dir * (sF - send)
+            if DT > zero:
+                RT = range_on_arc(tri, send, dir, DT, t_end, t_far, mu_end, sF)
+                MT = corner_table(tri, A, ra, piece_hull(tri, send, dir, wp.float64(4.0) * DT, 0,
+                                                         t_end, mu_end, t_far, sF, RT))
+                far_hull = True
         RA = ra + rmax + two * tcap
         RB = rb + rmax + two * tcap
         RC = rc + rmax + two * tcap
@@ -949,6 +1063,10 @@ def trace_edge(
         RA2 = RA * RA
         RB2 = RB * RB
         RC2 = RC * RC
+        use_bb = big0 or big1 or big2 or big3 or tail  # region_bits tests the ball boxes too
+        RAb2 = (ra + two * tcap) * (ra + two * tcap)
+        RBb2 = (rb + two * tcap) * (rb + two * tcap)
+        RCb2 = (rc + two * tcap) * (rc + two * tcap)
         bi0 = i0 / 4
         bj0 = j0 / 4
         bk0 = k0 / 4
@@ -969,21 +1087,31 @@ def trace_edge(
               ck1 = wp.min(k1, kb * 4 + 3)
               blo = g.lower + wp.vec3d(wp.float64(ci0) * g.h, wp.float64(cj0) * g.h, wp.float64(ck0) * g.h)
               bhi = g.lower + wp.vec3d(wp.float64(ci1 + 1) * g.h, wp.float64(cj1 + 1) * g.h, wp.float64(ck1 + 1) * g.h)
-              if region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
-                             M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra) == 0:
+              bb = region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
+                               M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
+              if bb != 0 and use_bb:
+                  bid = (kb * ((g.ny + 3) / 4) + jb) * ((g.nx + 3) / 4) + ib
+                  bb = refine_bits(bb, blo, bhi, g.block_lo[bid], g.block_hi[bid], A, B, C, RAb2, RBb2, RCb2,
+                                   S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
+                                   rmax, ra, MT, far_hull)
+              if bb == 0:
                   continue
               for kk in range(ck0, ck1 + 1):
                 for jj in range(cj0, cj1 + 1):
                   for ii in range(ci0, ci1 + 1):
                     clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
                     chi = clo + wp.vec3d(g.h, g.h, g.h)
+                    cell = (kk * g.ny + jj) * g.nx + ii
                     bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
                                        M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
+                    if bits != 0 and use_bb:
+                        bits = refine_bits(bits, clo, chi, g.cell_lo[cell], g.cell_hi[cell], A, B, C, RAb2, RBb2,
+                                           RCb2, S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1,
+                                           D2, D3, rmax, ra, MT, far_hull)
                     if bits == 0:
                         continue
                     in_arc = (bits & 1) != 0
                     in_tail = (bits & 2) != 0
-                    cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         e = g.cell_balls[q]
                         if e == a or e == b or e == c:
@@ -1000,9 +1128,10 @@ def trace_edge(
                                                  big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3)
                         if not cand and in_tail:
                             dP = E - Papex
-                            cand = (wp.dot(dP, dP) < (re + t_end) * (re + t_end)
-                                    or wp.dot(n1, E) - h1 > k1s * (ra - re)
-                                    or wp.dot(n2, E) - h2 > k2s * (ra - re))
+                            cand = ((wp.dot(dP, dP) < (re + t_end) * (re + t_end)
+                                     or wp.dot(n1, E) - h1 > k1s * (ra - re)
+                                     or wp.dot(n2, E) - h2 > k2s * (ra - re))
+                                    and (not far_hull or far_form_in(MT, E, re, A, ra)))
                         if not cand:
                             continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)

@@ -369,6 +369,24 @@ def test_balls_resting_on_a_plane():
         assert_same_vertices(d, c, r)
 
 
+def test_bed_on_a_plane_update_equals_build():
+    # a granular bed: a layer resting exactly on z = 0 (the tails under it and the walk at infinity
+    # are nearly degenerate) under loose balls that fall by about a radius per step
+    rng = np.random.default_rng(5)
+    n0, n1 = 150, 100
+    r = rng.uniform(0.002, 0.004, n0 + n1)
+    c = np.column_stack([rng.uniform(0, 0.1, (n0 + n1, 2)), r])
+    c[n0:, 2] += rng.uniform(0.01, 0.05, n1)
+    d = voronoi.build(c, r)
+    for _ in range(2):
+        c = c.copy()
+        c[n0:, 2] -= 0.003 + rng.uniform(0, 0.0002, n1)
+        c[:n0, :2] += rng.normal(scale=1e-5, size=(n0, 2))
+        d2 = d.update(c)
+        assert_same_diagram(d2, voronoi.build(c, r))
+        d = d2
+
+
 def test_mixed_radii_one_to_fifteen():
     # big and small balls, as a packing of different radii produces
     rng = np.random.default_rng(13)
