@@ -919,7 +919,12 @@ def trace_edge(
     Far radius (``t_far``): an open arc reaching it is unbounded; an ellipse arc is searched up to
     it and then ends there too (flag ``far``). Past 2 x the extent an open arc's tail to infinity
     is covered by a wedge in (t, mu) whose linear-form test is a sphere at the apex and two
-    half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls.
+    half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls;
+    up to t_far (roots past it are dropped) the tail is also one convex piece, whose hull cuts the
+    balls the wedge lets through: under a bed of balls resting on a plane every ball is nearly
+    tangent to the limiting half-space, and only the hull's far corner tells them apart
+    (:func:`far_form_in`). Segments with a big piece or a tail test each cell's ball box too
+    (:func:`refine_bits`).
 
     Verifying (``skip_end`` >= 0, a diagram update): the arc is expected to end at the sphere at
     D_hint, tangent to ball ``skip_end``, which enters there in the direction of travel (checked

@@ -31,7 +31,9 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    crossings (spheres of radius T tangent to three balls) joined by arcs (tangent to two) form a
    connected graph, the boundary of the union of the balls inflated by T. It is walked from the
    crossings of the traced edges (``walk_far_arcs``: per arc the first ball met by the sphere rolling
-   on two balls, over grid blocks culled by a rate bound), and every crossing not yet reached by a
+   on two balls, over grid blocks culled by a rate bound on the blocks' and cells' ball boxes --
+   boxes of centres +- radii, so a bed of balls resting on a plane is not scanned whole per arc),
+   and every crossing not yet reached by a
    traced edge is traced inwards. This finds the vertices that no finite edge joins to the rest --
    the huge spheres above and below nearly flat sets of balls, which step 3 cannot reach -- and the
    vertex-less edges infinite at both ends. In generic sets every crossing is known already and
@@ -57,9 +59,11 @@ the extent under the plane, where tracing in float64 would be noise, and this ru
 
 
 Update (``Diagram.update``, moved balls): the old vertices are re-solved where their generators
-moved them and kept if still empty; every old edge between two kept vertices is traced once towards
-its expected end in a verifying mode (``trace_from`` with ``verify_end``: the two end balls cannot
-enter between two empty ends, so only the other balls are searched, in one certified segment);
+moved them and kept if still empty; every old edge between two kept vertices is verified towards
+its expected end (``trace_from`` with ``verify_end``: the two end balls cannot enter between two
+empty ends, so only the other balls are searched; first by the hull of the arc as one convex piece
+in the (t, mu) plane -- no ball's linear form negative at a corner confirms it without a solve,
+``hull_clear`` -- else in one certified segment);
 what fails, and every half-edge of a vertex met anew, is traced as in a build, and so are the
 seeds of all balls that do not land on a confirmed edge. The result is that
 of ``build``; the cost is ~0.75 x a build when every ball moves by up to 0.05 x its radius. Where
