@@ -434,25 +434,24 @@ def _launch(kernel, dim, inputs, device):
 
 #: launches smaller than this run on one thread
 _SPLIT_MIN = 1024
-_pool = None
-_pool_size = 0
+_pools = {}  # worker count -> ThreadPoolExecutor (exactly that many workers run at once)
 
 
 def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN) -> list:
-    """``run(slice)`` over ``threads`` contiguous parts of range(m), in order. Warp's CPU
-    launches release the GIL, so the parts run in parallel; results are independent of the split."""
-    global _pool, _pool_size
-    k = max(1, min(threads, m // split_min))
-    if k == 1:
+    """``run(slice)`` over contiguous parts of range(m) on ``threads`` workers; results in order.
+    Warp's CPU launches release the GIL, so the parts run in parallel; results are independent of
+    the split. Four parts per worker (each at least ``split_min`` items) balance the load: the
+    cost of items varies (an unbounded edge under a flat bed costs ~10 ordinary ones)."""
+    w = max(1, min(threads, m // split_min))
+    if w == 1:
         return [run(slice(0, m))]
-    if _pool_size < k:
+    k = max(w, min(4 * w, m // split_min))
+    if w not in _pools:
         from concurrent.futures import ThreadPoolExecutor
 
-        if _pool is not None:
-            _pool.shutdown(wait=False)
-        _pool, _pool_size = ThreadPoolExecutor(max_workers=k), k
+        _pools[w] = ThreadPoolExecutor(max_workers=w)
     bounds = np.linspace(0, m, k + 1).astype(int)
-    return list(_pool.map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
+    return list(_pools[w].map(run, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
 
 
 def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: int,
@@ -940,8 +939,8 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     that reach infinity, and trace every crossing inwards. Adds the vertices met (returns the ids
     of the new ones) and the edges infinite at both ends (to ``open_free``)."""
     n = b.n
-    er = np.concatenate([x for x in edge_rec if len(x)]) if edge_rec else np.zeros((0, 6), np.int64)
-    er = er[er[:, 4] < 0]
+    er = [x[x[:, 4] < 0] for x in edge_rec if len(x)]
+    er = np.concatenate(er) if er else np.zeros((0, 6), np.int64)
     free = [np.sort(x, axis=1) for x in open_free if len(x)]
     if not len(er) and not free:
         return np.zeros(0, dtype=np.int64)
@@ -1173,7 +1172,8 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
                 tri, lo, hi, dr = tri[nondeg], lo[nondeg], hi[nondeg], dr[nondeg]
             edge_balls, edge_vertices, edge_dirs = tri, np.column_stack([lo, hi]), dr.astype(np.float64)
         else:
-            ek = np.column_stack([tri, lo, hi, dr])[nondeg]
+            er[:, 3], er[:, 4], er[:, 5] = lo, hi, dr  # er is a fresh array: reuse it as the edge rows
+            ek = er if nondeg.all() else er[nondeg]
             if len(ek):
                 ek = ek[_edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)]
                 first = np.ones(len(ek), dtype=bool)
