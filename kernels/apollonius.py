@@ -343,6 +343,19 @@ def in_ball(S: wp.vec4d, E: wp.vec3d, re: wp.float64) -> bool:
 
 
 @wp.func
+def union_bound(S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d) -> wp.vec4d:
+    """A ball containing the balls S0..S3 (centre their mean, inflated by 1e-12 for round-off)."""
+    c0 = wp.vec3d(S0[0], S0[1], S0[2])
+    c1 = wp.vec3d(S1[0], S1[1], S1[2])
+    c2 = wp.vec3d(S2[0], S2[1], S2[2])
+    c3 = wp.vec3d(S3[0], S3[1], S3[2])
+    c = wp.float64(0.25) * (c0 + c1 + c2 + c3)
+    rr = wp.max(wp.max(wp.length(c0 - c) + S0[3], wp.length(c1 - c) + S1[3]),
+                wp.max(wp.length(c2 - c) + S2[3], wp.length(c3 - c) + S3[3]))
+    return wp.vec4d(c[0], c[1], c[2], rr * wp.float64(1.0 + 1.0e-12))
+
+
+@wp.func
 def inflate(P: wp.vec4d, rmax: wp.float64) -> wp.vec4d:
     return wp.vec4d(P[0], P[1], P[2], P[3] * wp.float64(1.0 + 1.0e-9) + wp.float64(1.0e-9) * rmax)
 
@@ -1013,6 +1026,7 @@ def trace_edge(
         D2 = corner_excess(A, ra, M2)
         D3 = corner_excess(A, ra, M3)
         tcap = wp.max(wp.max(R0[1], R1[1]), wp.max(R2[1], R3[1]))
+        SU = union_bound(S0, S1, S2, S3)  # one ball around the four: a cheap first test per ball
         # tail wedge from the end of the arc to infinity (open branch only)
         n1 = wp.vec3d()
         n2 = wp.vec3d()
@@ -1092,6 +1106,8 @@ def trace_edge(
               ck1 = wp.min(k1, kb * 4 + 3)
               blo = g.lower + wp.vec3d(wp.float64(ci0) * g.h, wp.float64(cj0) * g.h, wp.float64(ck0) * g.h)
               bhi = g.lower + wp.vec3d(wp.float64(ci1 + 1) * g.h, wp.float64(cj1 + 1) * g.h, wp.float64(ck1 + 1) * g.h)
+              if not tail and not cell_near(blo, bhi, SU, rmax):
+                  continue  # every piece ball lies in SU: no bit 1 here, and no tail
               bb = region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
                                M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
               if bb != 0 and use_bb:
@@ -1106,6 +1122,8 @@ def trace_edge(
                   for ii in range(ci0, ci1 + 1):
                     clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
                     chi = clo + wp.vec3d(g.h, g.h, g.h)
+                    if not tail and not cell_near(clo, chi, SU, rmax):
+                        continue
                     cell = (kk * g.ny + jj) * g.nx + ii
                     bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
                                        M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
@@ -1128,7 +1146,7 @@ def trace_edge(
                         E = centers[e]
                         re = radii[e]
                         cand = False
-                        if in_arc:
+                        if in_arc and in_ball(SU, E, re):
                             cand = arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
                                                  big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3)
                         if not cand and in_tail:
