@@ -35,6 +35,10 @@ F64_INF = wp.constant(wp.float64(1.0e300))
 TWO_PI = wp.constant(wp.float64(6.283185307179586))
 #: empty spheres larger than FAR_FACTOR x the extent of the balls count as at infinity
 FAR_FACTOR = wp.constant(wp.float64(1.0e4))
+# growth of the next segment while climbing a big open arc with nothing met (towards infinity:
+# an unbounded edge's segments below the tail; 4 instead of 2: -25% of their rounds, the solves
+# are the same)
+GROW_UP = wp.constant(wp.float64(4.0))
 
 # kinds of a trisector
 TRI_NONE = wp.constant(0)
@@ -1203,7 +1207,10 @@ def trace_edge(
                 return res  # a full turn met nothing: closed edge
             D = wp.min(full, D * two)
         else:
-            D = descent_cap(tri, s0, dir, D_lo, t_lo, D * two + r_guess, big_r)
+            grow = two
+            if t_lo > big_r and dir * mu_lo > zero:
+                grow = GROW_UP  # climbing a big open arc with nothing met
+            D = descent_cap(tri, s0, dir, D_lo, t_lo, D * grow + r_guess, big_r)
             t_next = trisector_t_at(tri, s0 + dir * D)
             up = dir * trisector_mu_at(tri, s0 + dir * D) > zero
             if t_next > t_tail and up and tri.alpha > wp.float64(1.0e-6):
