@@ -720,6 +720,21 @@ def region_bits(
 
 
 @wp.func
+def piece_boxes(
+    lo: wp.vec3d, hi: wp.vec3d, blo: wp.vec3d, bhi: wp.vec3d, S: wp.vec4d, big: bool, M: wp.mat44d, Dl: wp.vec4d,
+    A: wp.vec3d, ra: wp.float64, rmax: wp.float64,
+) -> bool:
+    """One piece's test of :func:`region_bits` on the centre box [lo, hi] and, for a big piece,
+    also on the ball box [blo, bhi]."""
+    if not cell_near(lo, hi, S, rmax):
+        return False
+    if not big:
+        return True
+    return (near_ballbox(blo, bhi, S) and corner_cell(M, Dl, lo, hi, rmax)
+            and corner_ballbox(M, A, ra, blo, bhi, rmax))
+
+
+@wp.func
 def refine_bits(
     bits: int, lo: wp.vec3d, hi: wp.vec3d, blo: wp.vec3d, bhi: wp.vec3d, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d,
     RAb2: wp.float64, RBb2: wp.float64, RCb2: wp.float64,
@@ -737,14 +752,10 @@ def refine_bits(
     out = int(0)
     if (bits & 1) != 0:
         if box_dist2(blo, bhi, A) <= RAb2 and box_dist2(blo, bhi, B) <= RBb2 and box_dist2(blo, bhi, C) <= RCb2:
-            if ((cell_near(lo, hi, S0, rmax) and (not big0 or (near_ballbox(blo, bhi, S0) and corner_cell(M0, D0, lo, hi, rmax)
-                                                                and corner_ballbox(M0, A, ra, blo, bhi, rmax))))
-                    or (cell_near(lo, hi, S1, rmax) and (not big1 or (near_ballbox(blo, bhi, S1) and corner_cell(M1, D1, lo, hi, rmax)
-                                                                       and corner_ballbox(M1, A, ra, blo, bhi, rmax))))
-                    or (cell_near(lo, hi, S2, rmax) and (not big2 or (near_ballbox(blo, bhi, S2) and corner_cell(M2, D2, lo, hi, rmax)
-                                                                       and corner_ballbox(M2, A, ra, blo, bhi, rmax))))
-                    or (cell_near(lo, hi, S3, rmax) and (not big3 or (near_ballbox(blo, bhi, S3) and corner_cell(M3, D3, lo, hi, rmax)
-                                                                       and corner_ballbox(M3, A, ra, blo, bhi, rmax))))):
+            if (piece_boxes(lo, hi, blo, bhi, S0, big0, M0, D0, A, ra, rmax)
+                    or piece_boxes(lo, hi, blo, bhi, S1, big1, M1, D1, A, ra, rmax)
+                    or piece_boxes(lo, hi, blo, bhi, S2, big2, M2, D2, A, ra, rmax)
+                    or piece_boxes(lo, hi, blo, bhi, S3, big3, M3, D3, A, ra, rmax)):
                 out = 1
     if (bits & 2) != 0:
         if not far_hull or (far_form_cell(MT, lo, hi, A, ra, rmax) and corner_ballbox(MT, A, ra, blo, bhi, rmax)):
