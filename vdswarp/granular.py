@@ -35,8 +35,11 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    positions); then a certificate on a ``wp.HashGrid`` (``kernels/granular.py``, depths in float64)
    lists every pair still overlapping by more than ``tolerance * r_min``; if there are any, pairs
    the candidates did not hold are added (``stats["missed_pairs"]``: pairs that already overlapped
-   at the positions the diagram was built on, a diagram failure, 0 in every test;
-   ``stats["new_pairs"]``: contacts the resolution's own moves made) and 4b-4c run again (up to
+   at the positions the diagram was built on without being its neighbours -- not a failure: in
+   the diagram of balls a third ball that overlaps both deeply can cover the whole boundary
+   between two overlapping balls, so they share no face; seen in the landing 10,000-ball
+   cylinder scene, 0 in the small test scenes; ``stats["new_pairs"]``: contacts the resolution's
+   own moves made) and 4b-4c run again (up to
    ``max_outer`` rounds). Balls that cannot be separated return to their start positions
    (``stats["reverted"]``), which were overlap-free, so the step always ends with no overlap
    beyond tolerance as long as it started without one.
@@ -725,8 +728,8 @@ class GranularSolver:
                 known = _pair_keys(pairs, n)
                 new = cert[~np.isin(_pair_keys(cert, n), known)]
                 if len(new):
-                    # a diagram failure only if the pair overlapped at the positions it was built on;
-                    # else the resolution's own moves made the contact (any candidate source can)
+                    # overlapping where the diagram was built but no face there (a third ball covers
+                    # their common boundary), else the resolution's own moves made the contact
                     k = int((_overlaps(_round32(x1), r, new)[0] > tol).sum())
                     missed += k
                     created += len(new) - k
