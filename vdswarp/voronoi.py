@@ -68,7 +68,9 @@ what fails, and every half-edge of a vertex met anew, is traced as in a build, a
 seeds of all balls that do not land on a confirmed edge. The result is that
 of ``build``; the cost is ~0.65-0.7 x a build when every ball moves by up to 0.05 x its radius. Where
 the old or the new diagram has a degenerate vertex, ``update`` is a ``build`` (which quadruples of
-a degenerate sphere the tracing reaches, and so its edges, can depend on the order of the work).
+a degenerate sphere the tracing reaches, and so its edges, can depend on the order of the work);
+so it is where the motion would leave few old vertices (their generators moved apart,
+``_mostly_changed``: a landing granular bed), where a build is cheaper.
 
 Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
 edge's triple, in a closed edge, and each seed pair. In degenerate input pairs that meet only in an
@@ -1333,7 +1335,7 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     # degenerate vertices (five or more balls on one empty sphere): which of their quadruples the
     # tracing reaches, and so their zero-length arcs and edges, depends on the order of the work;
     # update equals build there only by being one (before, and when the new diagram has one)
-    if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
+    if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any() or _mostly_changed(d, c, r):
         return build(c, r, device=d.device, threads=d.threads)
     n = len(r)
     # large sets: work on the balls in grid order (cache locality, as build; 100k: 10.6 -> 10.0 s),
@@ -1354,6 +1356,20 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     out.threads = d.threads
     out.seconds = time.perf_counter() - t_start
     return out
+
+
+def _mostly_changed(d: Diagram, c: np.ndarray, r: np.ndarray, keep_min: float = 0.2) -> bool:
+    """True when the motion will leave less than ``keep_min`` of the old vertices, so that
+    ``update`` would cost more than a build (it re-solves and verifies first): fewer than that
+    share of vertices has its generators moved together to within 0.3 x (|t| + their smallest
+    radius). A landing granular bed (balls 1-3 radii apart from step to step) keeps ~4% of its
+    vertices, and there update took 1.55 s against 1.45 s for build at 10k (one thread); a
+    falling column keeps ~85%. Only the cost depends on it: both ways give the same diagram."""
+    q = d.vertex_balls
+    dc = (c - d.centers)[q]
+    rel = np.linalg.norm(dc - dc.mean(axis=1, keepdims=True), axis=2).max(axis=1)
+    scale = np.abs(d.vertex_radii) + r[q].min(axis=1)
+    return bool(np.count_nonzero(rel <= 0.3 * scale) < keep_min * len(q))
 
 
 def _update_sorted(d, c, r, device, threads, t_start, sort):
