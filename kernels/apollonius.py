@@ -691,6 +691,18 @@ def near_ballbox(blo: wp.vec3d, bhi: wp.vec3d, S: wp.vec4d) -> bool:
 
 
 @wp.func
+def piece_cell(lo: wp.vec3d, hi: wp.vec3d, S: wp.vec4d, big: bool, M: wp.mat44d, Dl: wp.vec4d, rmax: wp.float64) -> bool:
+    """One piece's cell test of :func:`region_bits`: near its bounding ball, and for a big piece
+    the corner test."""
+    if not cell_near(lo, hi, S, rmax):
+        return False
+    if not big:
+        return True
+    return corner_cell(M, Dl, lo, hi, rmax)
+
+
+
+@wp.func
 def region_bits(
     lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d,
     RA2: wp.float64, RB2: wp.float64, RC2: wp.float64,
@@ -705,16 +717,24 @@ def region_bits(
     pieces, bit 2 the tail wedge (see :func:`trace_edge`)."""
     zero = wp.float64(0.0)
     bits = int(0)
-    if box_dist2(lo, hi, A) <= RA2 and box_dist2(lo, hi, B) <= RB2 and box_dist2(lo, hi, C) <= RC2:
-        if ((cell_near(lo, hi, S0, rmax) and (not big0 or corner_cell(M0, D0, lo, hi, rmax)))
-                or (cell_near(lo, hi, S1, rmax) and (not big1 or corner_cell(M1, D1, lo, hi, rmax)))
-                or (cell_near(lo, hi, S2, rmax) and (not big2 or corner_cell(M2, D2, lo, hi, rmax)))
-                or (cell_near(lo, hi, S3, rmax) and (not big3 or corner_cell(M3, D3, lo, hi, rmax)))):
-            bits = 1
+    # nested ifs, not and/or: Warp evaluates every operand of a boolean expression
+    if box_dist2(lo, hi, A) <= RA2:
+        if box_dist2(lo, hi, B) <= RB2:
+            if box_dist2(lo, hi, C) <= RC2:
+                if piece_cell(lo, hi, S0, big0, M0, D0, rmax):
+                    bits = 1
+                elif piece_cell(lo, hi, S1, big1, M1, D1, rmax):
+                    bits = 1
+                elif piece_cell(lo, hi, S2, big2, M2, D2, rmax):
+                    bits = 1
+                elif piece_cell(lo, hi, S3, big3, M3, D3, rmax):
+                    bits = 1
     if tail:
-        if (cell_near(lo, hi, apex, rmax)
-                or box_max_dot(lo, hi, n1) - h1 > k1s * ra - wp.max(k1s, zero) * rmax
-                or box_max_dot(lo, hi, n2) - h2 > k2s * ra - wp.max(k2s, zero) * rmax):
+        if cell_near(lo, hi, apex, rmax):
+            bits = bits | 2
+        elif box_max_dot(lo, hi, n1) - h1 > k1s * ra - wp.max(k1s, zero) * rmax:
+            bits = bits | 2
+        elif box_max_dot(lo, hi, n2) - h2 > k2s * ra - wp.max(k2s, zero) * rmax:
             bits = bits | 2
     return bits
 
@@ -730,8 +750,11 @@ def piece_boxes(
         return False
     if not big:
         return True
-    return (near_ballbox(blo, bhi, S) and corner_cell(M, Dl, lo, hi, rmax)
-            and corner_ballbox(M, A, ra, blo, bhi, rmax))
+    if not near_ballbox(blo, bhi, S):
+        return False
+    if not corner_cell(M, Dl, lo, hi, rmax):
+        return False
+    return corner_ballbox(M, A, ra, blo, bhi, rmax)
 
 
 @wp.func
@@ -751,15 +774,21 @@ def refine_bits(
         return 0  # no balls
     out = int(0)
     if (bits & 1) != 0:
-        if box_dist2(blo, bhi, A) <= RAb2 and box_dist2(blo, bhi, B) <= RBb2 and box_dist2(blo, bhi, C) <= RCb2:
-            if (piece_boxes(lo, hi, blo, bhi, S0, big0, M0, D0, A, ra, rmax)
-                    or piece_boxes(lo, hi, blo, bhi, S1, big1, M1, D1, A, ra, rmax)
-                    or piece_boxes(lo, hi, blo, bhi, S2, big2, M2, D2, A, ra, rmax)
-                    or piece_boxes(lo, hi, blo, bhi, S3, big3, M3, D3, A, ra, rmax)):
+        if (box_dist2(blo, bhi, A) <= RAb2) and (box_dist2(blo, bhi, B) <= RBb2) and (box_dist2(blo, bhi, C) <= RCb2):
+            if piece_boxes(lo, hi, blo, bhi, S0, big0, M0, D0, A, ra, rmax):
+                out = 1
+            elif piece_boxes(lo, hi, blo, bhi, S1, big1, M1, D1, A, ra, rmax):
+                out = 1
+            elif piece_boxes(lo, hi, blo, bhi, S2, big2, M2, D2, A, ra, rmax):
+                out = 1
+            elif piece_boxes(lo, hi, blo, bhi, S3, big3, M3, D3, A, ra, rmax):
                 out = 1
     if (bits & 2) != 0:
-        if not far_hull or (far_form_cell(MT, lo, hi, A, ra, rmax) and corner_ballbox(MT, A, ra, blo, bhi, rmax)):
+        if not far_hull:
             out = out | 2
+        elif far_form_cell(MT, lo, hi, A, ra, rmax):
+            if corner_ballbox(MT, A, ra, blo, bhi, rmax):
+                out = out | 2
     return out
 
 
@@ -807,6 +836,17 @@ class RootSearch:
 
 
 @wp.func
+def piece_ball(S: wp.vec4d, big: bool, M: wp.mat44d, Dl: wp.vec4d, E: wp.vec3d, re: wp.float64) -> bool:
+    """One piece's ball test of :func:`arc_candidate`."""
+    if not in_ball(S, E, re):
+        return False
+    if not big:
+        return True
+    return corner_in(M, Dl, E, re)
+
+
+
+@wp.func
 def arc_candidate(
     E: wp.vec3d, re: wp.float64, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d, ra: wp.float64, rb: wp.float64,
     rc: wp.float64, tcap: wp.float64, S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d,
@@ -815,18 +855,26 @@ def arc_candidate(
 ) -> bool:
     """Can ball (E, re) enter a sphere of the segment's pieces? (see :func:`trace_edge`)"""
     two = wp.float64(2.0)
+    # nested ifs: Warp evaluates every operand of and/or
     dA = E - A
     lA = ra + re + two * tcap
+    if wp.dot(dA, dA) >= lA * lA:
+        return False
     dB = E - B
     lB = rb + re + two * tcap
+    if wp.dot(dB, dB) >= lB * lB:
+        return False
     dC = E - C
     lC = rc + re + two * tcap
-    if wp.dot(dA, dA) < lA * lA and wp.dot(dB, dB) < lB * lB and wp.dot(dC, dC) < lC * lC:
-        return ((in_ball(S0, E, re) and (not big0 or corner_in(M0, D0, E, re)))
-                or (in_ball(S1, E, re) and (not big1 or corner_in(M1, D1, E, re)))
-                or (in_ball(S2, E, re) and (not big2 or corner_in(M2, D2, E, re)))
-                or (in_ball(S3, E, re) and (not big3 or corner_in(M3, D3, E, re))))
-    return False
+    if wp.dot(dC, dC) >= lC * lC:
+        return False
+    if piece_ball(S0, big0, M0, D0, E, re):
+        return True
+    if piece_ball(S1, big1, M1, D1, E, re):
+        return True
+    if piece_ball(S2, big2, M2, D2, E, re):
+        return True
+    return piece_ball(S3, big3, M3, D3, E, re)
 
 
 @wp.func
@@ -1140,8 +1188,10 @@ def trace_edge(
                     if not tail and not cell_near(clo, chi, SU, rmax):
                         continue
                     cell = (kk * g.ny + jj) * g.nx + ii
-                    bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
-                                       M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
+                    bits = int(1)
+                    if use_bb:
+                        bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
+                                           M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
                     if bits != 0 and use_bb:
                         bits = refine_bits(bits, clo, chi, g.cell_lo[cell], g.cell_hi[cell], A, B, C, RAb2, RBb2,
                                            RCb2, S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1,
@@ -1166,10 +1216,11 @@ def trace_edge(
                                                  big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3)
                         if not cand and in_tail:
                             dP = E - Papex
-                            cand = ((wp.dot(dP, dP) < (re + t_end) * (re + t_end)
-                                     or wp.dot(n1, E) - h1 > k1s * (ra - re)
-                                     or wp.dot(n2, E) - h2 > k2s * (ra - re))
-                                    and (not far_hull or far_form_in(MT, E, re, A, ra)))
+                            cand = (wp.dot(dP, dP) < (re + t_end) * (re + t_end)
+                                    or wp.dot(n1, E) - h1 > k1s * (ra - re)
+                                    or wp.dot(n2, E) - h2 > k2s * (ra - re))
+                            if cand and far_hull:
+                                cand = far_form_in(MT, E, re, A, ra)
                         if not cand:
                             continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
@@ -1732,9 +1783,11 @@ def trace_from(
             skip_end = vb
     res = TraceResult()
     res.e = -1
-    if skip_end >= 0 and hull_clear(g, centers, radii, active, rmax, a, b, c, d, skip_end, tri, s0, dir,
-                                    D_hint, t0, mu0, FAR_FACTOR * r_all,
-                                    wp.float64(4.0) * (r_guess + rmax)):
+    clear = bool(False)
+    if skip_end >= 0:  # (a nested if: Warp would evaluate hull_clear in "skip_end >= 0 and ...")
+        clear = hull_clear(g, centers, radii, active, rmax, a, b, c, d, skip_end, tri, s0, dir, D_hint, t0,
+                           mu0, FAR_FACTOR * r_all, wp.float64(4.0) * (r_guess + rmax))
+    if clear:
         res.verified = 1  # the one-piece certificate: no solve needed
     else:
         res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
