@@ -1080,10 +1080,19 @@ def trace_edge(
         big1 = S1[3] > big_r
         big2 = S2[3] > big_r
         big3 = S3[3] > big_r
-        M0 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 0, t_lo, mu_lo, t_end, mu_end, R0))
-        M1 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 1, t_lo, mu_lo, t_end, mu_end, R1))
-        M2 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 2, t_lo, mu_lo, t_end, mu_end, R2))
-        M3 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 3, t_lo, mu_lo, t_end, mu_end, R3))
+        # corner tables only for big pieces (the only ones tested at their corners)
+        M0 = wp.mat44d()
+        M1 = wp.mat44d()
+        M2 = wp.mat44d()
+        M3 = wp.mat44d()
+        if big0:
+            M0 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 0, t_lo, mu_lo, t_end, mu_end, R0))
+        if big1:
+            M1 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 1, t_lo, mu_lo, t_end, mu_end, R1))
+        if big2:
+            M2 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 2, t_lo, mu_lo, t_end, mu_end, R2))
+        if big3:
+            M3 = corner_table(tri, A, ra, piece_hull(tri, sg0, dir, sgl, 3, t_lo, mu_lo, t_end, mu_end, R3))
         D0 = corner_excess(A, ra, M0)
         D1 = corner_excess(A, ra, M1)
         D2 = corner_excess(A, ra, M2)
