@@ -1180,7 +1180,8 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
                 ek = ek[_edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)]
                 first = np.ones(len(ek), dtype=bool)
                 first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
-                ek = ek[first]
+                if not first.all():
+                    ek = ek[first]
             else:
                 ek = np.zeros((0, 6), dtype=np.int64)
             edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
