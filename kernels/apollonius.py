@@ -970,6 +970,7 @@ def trace_edge(
     r_guess: wp.float64,
     D_hint: wp.float64,
     skip_end: int,
+    early_tail: int,
 ) -> TraceResult:
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
@@ -1284,7 +1285,7 @@ def trace_edge(
             D = descent_cap(tri, s0, dir, D_lo, t_lo, D * grow + r_guess, big_r)
             t_next = trisector_t_at(tri, s0 + dir * D)
             up = dir * trisector_mu_at(tri, s0 + dir * D) > zero
-            if t_next > t_tail and up and tri.alpha > wp.float64(1.0e-6):
+            if (t_next > t_tail or early_tail != 0) and up and tri.alpha > wp.float64(1.0e-6):
                 tail = True  # the wedge covers the rest of the arc (roots past t_far are dropped)
             elif t_next > t_far and up:
                 # search up to the point of radius t_far (mu^2 = g(t_far) there), then the edge is
@@ -1771,7 +1772,10 @@ def trace_from(
             dir = wp.float64(-1.0)
     # an expected end point (hint_t < inf): its curve parameter bounds the first segment
     D_hint = wp.float64(-1.0)
-    if hint_t[i] < F64_INF:
+    early = int(0)
+    if hint_t[i] <= -F64_INF:
+        early = 1  # expected to be unbounded: the tail test from the first climbing segment on
+    elif hint_t[i] < F64_INF:
         th = hint_t[i]
         sh = trisector_param(tri, th, wp.dot(hint_p[i] - tri.o, tri.nh))
         dh = dir * (sh - s0)
@@ -1800,11 +1804,11 @@ def trace_from(
         res.verified = 1  # the one-piece certificate: no solve needed
     else:
         res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
-                         D_hint, skip_end)
+                         D_hint, skip_end, early)
     work = wp.vec2i(res.nsolve, res.niter)
     if res.verified == 2:
         res = trace_edge(g, centers, radii, active, rmax, a, b, c, tri, s0, t0, mu0, dir, d, r_all, r_guess,
-                         D_hint, -1)
+                         D_hint, -1, early)
         work = work + wp.vec2i(res.nsolve, res.niter)
     out_work[i] = work
     flags = int(2)

@@ -1438,7 +1438,18 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     seed_pairs, st, sp, stt = b.seeds()
     need = ~np.isin(_triple_key(st, n), _triple_key(tri[same_end], n))
     st, sp, stt = st[need], sp[need], stt[need]
-    # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint
+    # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint, and
+    # an old edge to infinity from a kept vertex is expected to be one again (hint t = -inf: its
+    # trace tests the tail to infinity from its first climbing segment on, not from 2 x the extent)
     hints = (wi[bad], sw[bad], kp[vi[bad]], kt[vi[bad]])
+    inf_e = np.nonzero((ev[:, 0] >= 0) & (ev[:, 1] < 0))[0]
+    inf_e = inf_e[pos[ev[inf_e, 0]] >= 0]
+    if len(inf_e):
+        ui = pos[ev[inf_e, 0]]
+        ux = kq[ui].sum(axis=1) - d.edge_balls[inf_e].sum(axis=1)
+        us = np.argmax(kq[ui] == ux[:, None], axis=1)
+        hints = (np.concatenate([hints[0], ui]), np.concatenate([hints[1], us]),
+                 np.concatenate([hints[2], np.zeros((len(ui), 3))]),
+                 np.concatenate([hints[3], np.full(len(ui), -1.0e300)]))
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
                       pretraced=pretraced, hints=hints, sort=sort)
