@@ -663,9 +663,9 @@ def corner_ballbox(m: wp.mat44d, A: wp.vec3d, ra: wp.float64, blo: wp.vec3d, bhi
     """:func:`corner_cell` for the balls of a cell given their bounding box [blo, bhi] (centres
     +- radii, :class:`BallGrid`): with d the distance from a corner p to that box, each ball has
     |E - p| >= d + re, so the linear form is at least d^2 - t^2 - dl + 2 re (d - t) (re = 0 or
-    rmax, whichever is smaller; p outside the box, so outside each ball). Unlike the centre box it has no slack of rmax in the normal
-    direction: a cell of balls resting on a plane is cut by a huge sphere below it (a margin of
-    1e-12 of the squares covers their cancellation)."""
+    rmax, whichever is smaller; p outside the box, so outside each ball). Unlike the centre box
+    it has no slack of rmax in the normal direction: a cell of balls resting on a plane is cut by
+    a huge sphere below it (a margin of 1e-12 of the squares covers their cancellation)."""
     for k in range(4):
         pc = wp.vec3d(m[k][0], m[k][1], m[k][2])
         tc = m[k][3]
@@ -699,7 +699,6 @@ def piece_cell(lo: wp.vec3d, hi: wp.vec3d, S: wp.vec4d, big: bool, M: wp.mat44d,
     if not big:
         return True
     return corner_cell(M, Dl, lo, hi, rmax)
-
 
 
 @wp.func
@@ -744,15 +743,13 @@ def piece_boxes(
     lo: wp.vec3d, hi: wp.vec3d, blo: wp.vec3d, bhi: wp.vec3d, S: wp.vec4d, big: bool, M: wp.mat44d, Dl: wp.vec4d,
     A: wp.vec3d, ra: wp.float64, rmax: wp.float64,
 ) -> bool:
-    """One piece's test of :func:`region_bits` on the centre box [lo, hi] and, for a big piece,
-    also on the ball box [blo, bhi]."""
-    if not cell_near(lo, hi, S, rmax):
+    """One piece's test of :func:`region_bits` on the centre box [lo, hi] (:func:`piece_cell`)
+    and, for a big piece, also on the ball box [blo, bhi]."""
+    if not piece_cell(lo, hi, S, big, M, Dl, rmax):
         return False
     if not big:
         return True
     if not near_ballbox(blo, bhi, S):
-        return False
-    if not corner_cell(M, Dl, lo, hi, rmax):
         return False
     return corner_ballbox(M, A, ra, blo, bhi, rmax)
 
@@ -774,7 +771,12 @@ def refine_bits(
         return 0  # no balls
     out = int(0)
     if (bits & 1) != 0:
-        if (box_dist2(blo, bhi, A) <= RAb2) and (box_dist2(blo, bhi, B) <= RBb2) and (box_dist2(blo, bhi, C) <= RCb2):
+        near = box_dist2(blo, bhi, A) <= RAb2
+        if near:
+            near = box_dist2(blo, bhi, B) <= RBb2
+        if near:
+            near = box_dist2(blo, bhi, C) <= RCb2
+        if near:
             if piece_boxes(lo, hi, blo, bhi, S0, big0, M0, D0, A, ra, rmax):
                 out = 1
             elif piece_boxes(lo, hi, blo, bhi, S1, big1, M1, D1, A, ra, rmax):
@@ -843,7 +845,6 @@ def piece_ball(S: wp.vec4d, big: bool, M: wp.mat44d, Dl: wp.vec4d, E: wp.vec3d, 
     if not big:
         return True
     return corner_in(M, Dl, E, re)
-
 
 
 @wp.func

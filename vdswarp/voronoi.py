@@ -1324,7 +1324,8 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
        ball there, the edge is unchanged: both half-edges are done, the vertex met is known.
        Otherwise the trace is an ordinary one (its hit is a new vertex or another known one).
     3. Every other half-edge (of a failed edge, to infinity, of a vertex met anew) is traced as in
-       ``build``; every ball is seeded as in a build (seeds find the vertex-less closed and
+       ``build`` (an old edge to infinity with the tail test from its first climbing segment on,
+       ``early_tail`` in ``trace_edge``); every ball is seeded as in a build (seeds find the vertex-less closed and
        infinite edges), except that a seed on the triple of a confirmed edge is not traced, and
        the walk at infinity runs.
     """
@@ -1335,7 +1336,8 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     t_start = time.perf_counter()
     # degenerate vertices (five or more balls on one empty sphere): which of their quadruples the
     # tracing reaches, and so their zero-length arcs and edges, depends on the order of the work;
-    # update equals build there only by being one (before, and when the new diagram has one)
+    # update equals build there only by being one (before, and when the new diagram has one). A
+    # motion that leaves few old vertices is a build too, a cheaper one (_mostly_changed)
     if len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any() or _mostly_changed(d, c, r):
         return build(c, r, device=d.device, threads=d.threads)
     n = len(r)
@@ -1371,6 +1373,12 @@ def _mostly_changed(d: Diagram, c: np.ndarray, r: np.ndarray, keep_min: float = 
     rel = np.linalg.norm(dc - dc.mean(axis=1, keepdims=True), axis=2).max(axis=1)
     scale = np.abs(d.vertex_radii) + r[q].min(axis=1)
     return bool(np.count_nonzero(rel <= 0.3 * scale) < keep_min * len(q))
+
+
+def _left_out(quads: np.ndarray, triples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ball of each quadruple (m, 4) that its edge's triple (m, 3) leaves out, and its slot."""
+    x = quads.sum(axis=1) - triples.sum(axis=1)
+    return x, np.argmax(quads == x[:, None], axis=1)
 
 
 def _update_sorted(d, c, r, device, threads, t_start, sort):
@@ -1415,10 +1423,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     tri = d.edge_balls[ei]
     vi, wi = pos[ev[ei, 0]], pos[ev[ei, 1]]
     # the ball left out at each end and its slot
-    xa = kq[vi].sum(axis=1) - tri.sum(axis=1)
-    xb = kq[wi].sum(axis=1) - tri.sum(axis=1)
-    sv = np.argmax(kq[vi] == xa[:, None], axis=1)
-    sw = np.argmax(kq[wi] == xb[:, None], axis=1)
+    xa, sv = _left_out(kq[vi], tri)
+    xb, sw = _left_out(kq[wi], tri)
     e, p, t, f = b.trace(tri, xa, kp[vi], kt[vi], np.ones(len(ei)), kp[wi], kt[wi], verify_end=xb)
     # confirmed in the kernel (flag 64), or traced in full and arrived at w all the same
     same_end = (f & 64) != 0
@@ -1446,8 +1452,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     inf_e = inf_e[pos[ev[inf_e, 0]] >= 0]
     if len(inf_e):
         ui = pos[ev[inf_e, 0]]
-        ux = kq[ui].sum(axis=1) - d.edge_balls[inf_e].sum(axis=1)
-        us = np.argmax(kq[ui] == ux[:, None], axis=1)
+        _, us = _left_out(kq[ui], d.edge_balls[inf_e])
         hints = (np.concatenate([hints[0], ui]), np.concatenate([hints[1], us]),
                  np.concatenate([hints[2], np.zeros((len(ui), 3))]),
                  np.concatenate([hints[3], np.full(len(ui), -1.0e300)]))
