@@ -796,8 +796,9 @@ def _trace_all(
 ) -> Diagram:
     """Seed vertices (from seed edge points and/or prior vertices), then trace all edges.
 
-    ``prior`` = (quads, p, t, queued (m, 4) bool): canonical vertices known to be in the diagram,
-    with the half-edges that need no tracing marked queued. ``kept_edges`` = rows (triple, i, j,
+    ``prior`` = (quads, p, t, queued (m, 4) bool[, root]): vertices known to be in the diagram,
+    with the half-edges that need no tracing marked queued; with ``root`` (the root key of
+    :meth:`_Builder.canonical`) they are canonical already (sorted quadruples, solved spheres). ``kept_edges`` = rows (triple, i, j,
     dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
     triple gains a vertex with a new ball is traced again and its old edges are dropped.
     ``pretraced`` = (rows, slots, triples, e, p, t, flags): traces of prior half-edges already done
@@ -812,8 +813,11 @@ def _trace_all(
     rounds = 0
     prior_ids = None
     if prior is not None:
-        pq, pp, pt, pqueued = prior
-        pq, proot, pp, pt = b.canonical(pq, pp, pt)
+        pq, pp, pt, pqueued = prior[:4]
+        if len(prior) > 4:
+            proot = prior[4]
+        else:
+            pq, proot, pp, pt = b.canonical(pq, pp, pt)
         # a vertex whose four systems are all ill-conditioned keeps its traced coordinates (as in
         # tracing itself) and root key 0
         prior_ids, _ = table.lookup_or_add(pq, np.maximum(proot, 0), pp, pt, np.zeros(len(pq), bool))
@@ -1368,10 +1372,12 @@ def _mostly_changed(d: Diagram, c: np.ndarray, r: np.ndarray, keep_min: float = 
     radius). A landing granular bed (balls 1-3 radii apart from step to step) keeps ~4% of its
     vertices, and there update took 1.55 s against 1.45 s for build at 10k (one thread); a
     falling column keeps ~85%. Only the cost depends on it: both ways give the same diagram."""
-    q = d.vertex_balls
+    # a cost estimate only: a stride sample of ~8k vertices is enough
+    step = max(len(d.vertex_radii) // 8192, 1)
+    q = d.vertex_balls[::step]
     dc = (c - d.centers)[q]
     rel = np.linalg.norm(dc - dc.mean(axis=1, keepdims=True), axis=2).max(axis=1)
-    scale = np.abs(d.vertex_radii) + r[q].min(axis=1)
+    scale = np.abs(d.vertex_radii[::step]) + r[q].min(axis=1)
     return bool(np.count_nonzero(rel <= 0.3 * scale) < keep_min * len(q))
 
 
@@ -1414,7 +1420,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     # prior index of each old vertex row (-1: not kept)
     pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
-    kq, kp, kt = pq[ok], pp[ok], pt[ok]
+    kq, kp, kt, kroot = pq[ok], pp[ok], pt[ok], proot[ok]
     # 2. old edges between two kept vertices: one trace each, from v towards the expected end w
     ev = d.edge_vertices
     fin = (ev[:, 0] >= 0) & (ev[:, 1] >= 0) & (ev[:, 0] != ev[:, 1])
@@ -1442,7 +1448,10 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     # seeds of every ball, as in a build (they are what finds vertex-less closed and infinite
     # edges); a seed on the triple of a confirmed edge would only find known vertices: not traced
     seed_pairs, st, sp, stt = b.seeds()
-    need = ~np.isin(_triple_key(st, n), _triple_key(tri[same_end], n))
+    known = np.sort(_triple_key(tri[same_end], n))
+    sk = _triple_key(st, n)
+    need = known[np.minimum(np.searchsorted(known, sk), max(len(known) - 1, 0))] != sk if len(known) else \
+        np.ones(len(sk), dtype=bool)
     st, sp, stt = st[need], sp[need], stt[need]
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint, and
     # an old edge to infinity from a kept vertex is expected to be one again (hint t = -inf: its
@@ -1456,5 +1465,5 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
         hints = (np.concatenate([hints[0], ui]), np.concatenate([hints[1], us]),
                  np.concatenate([hints[2], np.zeros((len(ui), 3))]),
                  np.concatenate([hints[3], np.full(len(ui), -1.0e300)]))
-    return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued), t_start, kept_edges=kept,
+    return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued, kroot), t_start, kept_edges=kept,
                       pretraced=pretraced, hints=hints, sort=sort)
