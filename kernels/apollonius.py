@@ -41,6 +41,8 @@ FAR_FACTOR = wp.constant(wp.float64(1.0e4))
 GROW_UP = wp.constant(wp.float64(4.0))
 
 # kinds of a trisector
+# a fixed direction, generic for axis-aligned input, that orders two roots of one radius
+ROOT_AXIS = wp.constant(wp.vec3d(0.3129, 0.5063, 0.8036))
 TRI_NONE = wp.constant(0)
 TRI_OPEN = wp.constant(1)
 TRI_ELLIPSE = wp.constant(2)
@@ -254,12 +256,17 @@ def trisector_cut(
     a2 = m1 * m1 - k2 * tri.alpha
     a1 = -wp.float64(2.0) * (m0 * m1 + k2 * tri.beta)
     a0 = m0 * m0 - k2 * tri.gamma
-    scale = wp.max(wp.abs(a2), wp.max(wp.abs(a1), wp.abs(a0)))
+    # the terms a2 t^2, a1 t, a0 compared at t ~ the triple's length scale (the coefficients alone
+    # have different dimensions: comparing them made the linear case depend on the input's units,
+    # and balls scaled by 1e5 lost roots)
+    L = tri.scale
+    a2L = wp.abs(a2) * L * L
+    scale = wp.max(a2L, wp.max(wp.abs(a1) * L, wp.abs(a0)))
     if scale == zero:
         return res
     ta = inf
     tb = inf
-    if wp.abs(a2) <= wp.float64(1.0e-14) * scale:
+    if a2L <= wp.float64(1.0e-14) * scale:
         if a1 != zero:
             ta = -a0 / a1
     else:
@@ -1876,7 +1883,7 @@ def canonicalize_vertices(
 ):
     """Sort each quadruple and recompute its tangent sphere from one canonical system, so that a
     vertex found along different edges has bitwise-identical coordinates; root_out is 0 for the
-    root of smaller t (ties: smaller mu) of the canonical system, else 1 (-1: none). The root
+    root of smaller t (equal t to 1e-9: lower along ROOT_AXIS) of the canonical system, else 1 (-1: none). The root
     nearest the given sphere is taken, and only within ``jump_tol`` x (scale + |t|) of it: a polish
     (1e-6) for traced vertices, a re-solve (larger) for the vertices of moved balls."""
     i = wp.tid()
@@ -1913,28 +1920,39 @@ def canonicalize_vertices(
         roots = tangent_to_fourth(tri, A, radii[ia], centers[ie], radii[ie])
         if roots[0] == F64_INF and roots[2] == F64_INF:
             continue
-        # order the two roots canonically
+        # order the two roots canonically: by radius, and two roots of one radius (to 1e-9: the
+        # mirror pair of four coplanar centres) along a fixed generic direction. The trisector
+        # parameter mu is not a tie-break: it depends on which of the four systems is solved, and
+        # round-off orders equal radii either way, so a mirror pair could get one key (merged)
         t1 = roots[0]
         m1 = roots[1]
         t2 = roots[2]
         m2 = roots[3]
-        if t2 < t1 or (t2 == t1 and m2 < m1):
-            t1 = roots[2]
-            m1 = roots[3]
-            t2 = roots[0]
-            m2 = roots[1]
         p1 = trisector_point(tri, t1, m1)
+        p2 = p1
+        if t2 != F64_INF:
+            p2 = trisector_point(tri, t2, m2)
+            swap = t2 < t1
+            if wp.abs(t2 - t1) <= wp.float64(1.0e-9) * (tri.scale + wp.abs(t1) + wp.abs(t2)):
+                swap = wp.dot(p2 - p1, ROOT_AXIS) < wp.float64(0.0)
+            if swap:
+                t1 = roots[2]
+                m1 = roots[3]
+                t2 = roots[0]
+                m2 = roots[1]
+                pt = p1
+                p1 = p2
+                p2 = pt
         d1 = wp.length(p1 - p) + wp.abs(t1 - t)
         d2 = F64_INF
         if t2 != F64_INF:
-            p2 = trisector_point(tri, t2, m2)
             d2 = wp.length(p2 - p) + wp.abs(t2 - t)
         tt = t1
         pq = p1
         rt = 0
         if d1 > d2:
             tt = t2
-            pq = trisector_point(tri, t2, m2)
+            pq = p2
             rt = 1
         # the root must be admissible and tangent to all four balls
         rmin4 = wp.min(wp.min(radii[q[0]], radii[q[1]]), wp.min(radii[q[2]], radii[q[3]]))

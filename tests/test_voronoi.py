@@ -211,6 +211,65 @@ def test_coplanar_centres():
     assert ups == downs
 
 
+def _planar_vertices(c, r, z0):
+    """Oracle for centres on the plane z = z0: every quadruple's in-plane centre and radius from
+    the 3x3 linear system, the height from the remaining quadratic (two mirrored vertices), kept
+    when no other ball enters. Sorted (quadruple, rounded sphere) tuples."""
+    import itertools
+
+    out = []
+    n = len(r)
+    for q in itertools.combinations(range(n), 4):
+        x, y, rr = c[list(q), 0], c[list(q), 1], r[list(q)]
+        M = np.column_stack([2 * (x[1:] - x[0]), 2 * (y[1:] - y[0]), 2 * (rr[1:] - rr[0])])
+        if abs(np.linalg.det(M)) < 1e-9:
+            continue
+        rhs = (x[1:] ** 2 + y[1:] ** 2 - rr[1:] ** 2) - (x[0] ** 2 + y[0] ** 2 - rr[0] ** 2)
+        X, Y, T = np.linalg.solve(M, rhs)
+        h2 = (rr[0] + T) ** 2 - (X - x[0]) ** 2 - (Y - y[0]) ** 2
+        if T < -rr.min() or h2 <= 1e-12:
+            continue
+        for h in (np.sqrt(h2), -np.sqrt(h2)):
+            P = np.array([X, Y, z0 + h])
+            g = np.linalg.norm(c - P, axis=1) - r - T
+            g[list(q)] = np.inf
+            if g.min() > 1e-9:
+                out.append(q + tuple(np.round(np.r_[P, T], 6)))
+    return sorted(out)
+
+
+@pytest.mark.parametrize("z0", [0.0, 1.0, -2.3, 0.37])
+def test_coplanar_centres_off_the_origin_match_planar_oracle(z0):
+    # the two vertices of a coplanar quadruple have one radius; their canonical root order came
+    # from round-off (and differed between the quadruple's four systems), so away from z = 0 a
+    # mirror pair could get one key and be merged (lost vertices, vertices ending 8 half-edges)
+    rng = np.random.default_rng(11)
+    n = 24
+    c = np.column_stack([rng.uniform(0, 9, (n, 2)), np.full(n, z0)])
+    r = rng.uniform(0.3, 1.0, n)
+    d = voronoi.build(c, r)
+    got = sorted(tuple(q) + tuple(np.round(np.r_[p, t], 6))
+                 for q, p, t in zip(d.vertex_balls.tolist(), d.vertex_centers, d.vertex_radii))
+    assert got == _planar_vertices(c, r, z0)
+    ev = d.edge_vertices
+    assert (np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii)) == 4).all()
+    # update (even without motion) orders the equal-radius twins as build does
+    assert_same_diagram(d.update(c.copy()), d)
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1e6, 1e12])
+def test_diagram_does_not_depend_on_units(scale):
+    # a tangent-root test once compared the quadratic's coefficients, which have different
+    # dimensions: from a scale of ~1e5 on, roots were lost and non-empty vertices reported
+    rng = np.random.default_rng(0)
+    c, r = rng.uniform(0, 6, (17, 3)), rng.uniform(0.3, 1.0, 17)
+    d1 = voronoi.build(c, r)
+    ds = voronoi.build(c * scale, r * scale)
+    for name in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces", "hidden_by"):
+        np.testing.assert_array_equal(getattr(ds, name), getattr(d1, name), err_msg=name)
+    np.testing.assert_allclose(ds.vertex_radii / scale, d1.vertex_radii, rtol=1e-9, atol=1e-9)
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")

@@ -647,10 +647,20 @@ def _spatial_order(c: np.ndarray) -> np.ndarray:
     return np.lexsort((ijk[:, 0], ijk[:, 1], ijk[:, 2]))
 
 
-def _vertex_order(vb: np.ndarray, vt: np.ndarray, n: int) -> np.ndarray:
-    """Order of vertices by quadruple, then radius (packed keys: fewer sort passes than 5 keys)."""
+def _vertex_order(vb: np.ndarray, vt: np.ndarray, n: int, vp: np.ndarray) -> np.ndarray:
+    """Order of vertices by quadruple, then radius (packed keys: fewer sort passes than 5 keys),
+    then centre x, y, z: the two vertices of a quadruple with coplanar centres have one radius."""
     n = max(n, 1)
-    return np.lexsort((vt, vb[:, 2] * n + vb[:, 3], vb[:, 0] * n + vb[:, 1]))
+    k1, k0 = vb[:, 2] * n + vb[:, 3], vb[:, 0] * n + vb[:, 1]
+    o = np.lexsort((vt, k1, k0))
+    if len(o) > 1:
+        a, b = o[:-1], o[1:]
+        tie = np.nonzero((k0[a] == k0[b]) & (k1[a] == k1[b]) & (vt[a] == vt[b]))[0]
+        if len(tie):
+            sel = np.unique(np.concatenate([tie, tie + 1]))
+            sub = o[sel]
+            o[sel] = sub[np.lexsort((vp[sub, 2], vp[sub, 1], vp[sub, 0], vt[sub], k1[sub], k0[sub]))]
+    return o
 
 
 def _edge_order(eb: np.ndarray, v0: np.ndarray, v1: np.ndarray, n: int, V: int) -> np.ndarray:
@@ -687,7 +697,7 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     gb = gb[o]
     goff = d.vertex_gen_offsets
     vb = gb[goff[:-1, None] + np.arange(4)[None, :]] if V else np.zeros((0, 4), dtype=np.int64)
-    order = _vertex_order(vb, d.vertex_radii, n)
+    order = _vertex_order(vb, d.vertex_radii, n, d.vertex_centers)
     newid = np.empty(V, dtype=np.int64)
     newid[order] = np.arange(V)
     deg_n = deg[order]
@@ -1142,7 +1152,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     vt = table.t[reps]
     if sort:
         # vertex order: by quadruple then radius (Voronota's layout)
-        order = _vertex_order(vb, vt, n)
+        order = _vertex_order(vb, vt, n, vp)
         newid = np.empty(V, dtype=np.int64)
         newid[order] = np.arange(V)
         vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
