@@ -898,20 +898,32 @@ def offer_roots(
     roots = tangent_to_fourth(tri, A, ra, E, re)
     out.nsolve = out.nsolve + 1
     rmin4 = wp.min(rmin3, re)
-    # the left-out ball's own tangency at the start: the one of its roots nearest the start, if
-    # within 1e-7 (its other root, however near, is a vertex of its own)
+    # the left-out ball's own tangency at the start (the start is a vertex with it): the one of
+    # its roots nearest the start (its other root, however near, is a vertex of its own). No
+    # window: with balls of very different sizes (1000 against 0.005) the start, solved in
+    # another system, can be 1e-6..1e-4 off this system's root, which a window of 1e-7 let
+    # through as the arc's end (an edge from a vertex back to itself)
     skip_w = int(-1)
     if e == excl:
-        near = wp.float64(1.0e-7) * sc
+        d_w0 = F64_INF
+        d_w1 = F64_INF
         for w in range(2):
             if roots[2 * w] == F64_INF:
                 continue
             dw = dir * (trisector_param(tri, roots[2 * w], roots[2 * w + 1]) - s0)
             if tri.kind == TRI_ELLIPSE:
                 dw = dw - full * wp.floor(dw / full + wp.float64(0.5))
-            if wp.abs(dw) <= near:
-                near = wp.abs(dw)
-                skip_w = w
+            if w == 0:
+                d_w0 = wp.abs(dw)
+            else:
+                d_w1 = wp.abs(dw)
+        w_near = 0
+        d_near = d_w0
+        if d_w1 < d_w0:
+            w_near = 1
+            d_near = d_w1
+        if d_near < F64_INF:
+            skip_w = w_near
     for w in range(2):
         tr = roots[2 * w]
         if tr == F64_INF:
@@ -983,9 +995,8 @@ def trace_edge(
     """Slide the empty sphere tangent to a, b, c from parameter s0 along ``dir`` to the first ball.
 
     ``excl`` is the ball whose tangency at s0 starts the arc (the one of its roots nearest s0 is
-    skipped if within 1e-7 (relative): computed from another system, it carries that system's
-    round-off; on an ellipse it counts as met after a full turn; its other root is an ordinary
-    root). Roots of other balls within 1e-8 of the start
+    skipped: computed from another system, it carries that system's round-off; on an ellipse it
+    counts as met after a full turn; its other root is an ordinary root). Roots of other balls within 1e-8 of the start
     are at the start (a degenerate vertex, the same resolution as the ``degenerate`` flag): they
     count only if the ball enters there. (A window of 1e-7 took distinct vertices 1e-7..1e-6
     apart, as in a lattice perturbed by 1e-6, for copies of the start; one of 1e-10 lost more

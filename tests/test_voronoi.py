@@ -270,6 +270,44 @@ def test_diagram_does_not_depend_on_units(scale):
     np.testing.assert_allclose(ds.vertex_radii / scale, d1.vertex_radii, rtol=1e-9, atol=1e-9)
 
 
+def _assert_edge_ends(d):
+    """Every vertex of four generators ends exactly four edges, and no edge joins a vertex to itself."""
+    ev = d.edge_vertices
+    ends = np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii))
+    assert (ends[d.vertex_degree == 4] == 4).all(), np.nonzero((ends != 4) & (d.vertex_degree == 4))[0]
+    assert not ((ev[:, 0] == ev[:, 1]) & (ev[:, 0] >= 0)).any()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_huge_ball_under_tiny_ones(seed):
+    # a floor ball of radius 1000 under balls of radius 0.005-0.02: the start of a trace, solved in
+    # another system, lay 1e-6..1e-4 off its own root for the left-out ball, which a 1e-7 window
+    # let through as the arc's end (edges from a vertex back to itself, update != build)
+    rng = np.random.default_rng(seed)
+    n = 30
+    c, r = rng.uniform(0, 8, (n, 3)), rng.uniform(0.005, 0.02, n)
+    c[0], r[0] = [4.0, 4.0, -1001.0], 1000.0
+    d = voronoi.build(c, r)
+    _assert_edge_ends(d)
+    f = np.linalg.norm(c[None] - d.vertex_centers[:, None], axis=2) - r[None] - d.vertex_radii[:, None]
+    np.put_along_axis(f, d.vertex_balls, np.inf, axis=1)
+    assert f.min() > 0.0  # every vertex sphere empty (no other ball within round-off of it)
+    c2 = c + rng.normal(size=c.shape) * 0.002
+    # same topology; the geometry agrees to the precision this size ratio leaves (vertices whose
+    # four systems all lose digits keep their traced coordinates), ~1e-7 of the big radius
+    u, b = d.update(c2), voronoi.build(c2, r)
+    for name in ("hidden_by", "vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"):
+        np.testing.assert_array_equal(getattr(u, name), getattr(b, name), err_msg=name)
+    np.testing.assert_allclose(u.vertex_centers, b.vertex_centers, atol=1e-7 * 1000)
+
+
+def test_one_ball_far_away():
+    rng = np.random.default_rng(3)
+    c, r = rng.uniform(0, 10, (300, 3)), rng.uniform(0.5, 1.5, 300)
+    c[0] += 1000.0
+    _assert_edge_ends(voronoi.build(c, r))
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")
