@@ -60,3 +60,41 @@ def test_threads_option(capsys):
     assert capsys.readouterr().out.split(",")[:4] == two
     assert main(["voronoi", "--random", "300", "--threads", "0"]) == 2
     assert "--threads must be >= 1" in capsys.readouterr().err
+
+
+def test_outputs_checked_before_any_is_written(tmp_path, capsys):
+    # a missing folder is an error (never created), and a bad later output leaves no earlier one
+    v = tmp_path / "v.txt"
+    rc = main(["voronoi", "--random", "30", "--vertices", str(tmp_path / "nodir" / "v.txt")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "nodir").exists()
+    (tmp_path / "adir.npz").mkdir()
+    rc = main(["voronoi", "--random", "30", "--vertices", str(v), "--output", str(tmp_path / "adir.npz")])
+    assert rc == 2 and "is a directory" in capsys.readouterr().err
+    assert not v.exists()
+
+
+def test_output_files_follow_the_umask(tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        v = tmp_path / "v.txt"
+        assert main(["voronoi", "--random", "20", "--vertices", str(v), "--quiet"]) == 0
+    finally:
+        os.umask(old)
+    assert (v.stat().st_mode & 0o777) == 0o644
+
+
+def test_vertices_file_keeps_full_precision_at_tiny_scale(tmp_path):
+    from vdswarp import voronoi
+    from vdswarp.io import write_balls
+
+    rng = np.random.default_rng(2)
+    c, r = rng.uniform(0, 6e-9, (30, 3)), rng.uniform(0.5e-9, 1.5e-9, 30)
+    write_balls(tmp_path / "b.xyzr", c, r)
+    assert main(["voronoi", str(tmp_path / "b.xyzr"), "--vertices", str(tmp_path / "v.txt"), "--quiet"]) == 0
+    rows = np.loadtxt(tmp_path / "v.txt").reshape(-1, 8)
+    d = voronoi.build(c, r)
+    np.testing.assert_allclose(rows[:, 4:7], d.vertex_centers, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(rows[:, 7], d.vertex_radii, rtol=1e-15, atol=0)

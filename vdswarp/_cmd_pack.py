@@ -61,14 +61,14 @@ def _container(a):
 
 
 def _check_output(path):
+    from .io import check_output_path
+
     if path is None:
         return
     ext = Path(path).suffix.lower()
     if ext not in (".xyzr", ".txt", ".npz", ".ply", ".usd", ".usda"):
         raise UserError(f"--output {path}: unknown format {ext!r} (use .xyzr, .npz, .ply, .usd or .usda)")
-    parent = Path(path).resolve().parent
-    if not parent.is_dir():
-        raise UserError(f"--output {path}: folder {parent} does not exist")
+    check_output_path(path, "--output")
 
 
 def write_ply_spheres(path, centers, radii):
@@ -91,7 +91,7 @@ def write_ply_spheres(path, centers, radii):
 
 def run(a) -> int:
     from . import packing
-    from .io import atomic_write, write_balls
+    from .io import atomic_write, check_output_path, write_balls
 
     if a.plot:
         try:
@@ -99,6 +99,9 @@ def run(a) -> int:
         except ImportError:
             raise UserError("--plot needs matplotlib (pip install matplotlib)") from None
     _check_output(a.output)
+    for flag, path in (("--stats", a.stats), ("--plot", a.plot)):
+        if path:
+            check_output_path(path, flag)
     cont = _container(a)
     res = packing.pack(
         cont, radius=a.radius, rmin=a.rmin, rmax=a.rmax, algorithm=a.algorithm, seed=a.seed,

@@ -35,10 +35,10 @@ def resolve_scene(spec: str | None):
         return importlib.import_module(f"vdswarp.scenes.{DEFAULT}")
     path = Path(spec)
     if spec.endswith(".py"):
-        if path.stem in SCENES:
-            return importlib.import_module(f"vdswarp.scenes.{path.stem}")
         if not path.is_file():
             raise UserError(f"scene file {spec!r} not found (packaged scenes: {', '.join(SCENES)})")
+        if path.stem in SCENES:
+            return importlib.import_module(f"vdswarp.scenes.{path.stem}")
         s = importlib.util.spec_from_file_location(f"vdswarp_user_scene_{path.stem}", path)
         mod = importlib.util.module_from_spec(s)
         s.loader.exec_module(mod)

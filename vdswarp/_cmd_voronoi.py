@@ -41,9 +41,10 @@ def random_balls(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def vertices_text(d) -> str:
     """Vertices as 'i j k l x y z R' lines, sorted by quadruple then R (degenerate vertices: the
-    four smallest generator indices)."""
+    four smallest generator indices); numbers with 17 significant digits (round-trip exact at
+    any scale)."""
     rows = [
-        f"{q[0]} {q[1]} {q[2]} {q[3]} {p[0]:.15f} {p[1]:.15f} {p[2]:.15f} {t:.15f}"
+        f"{q[0]} {q[1]} {q[2]} {q[3]} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} {t:.17g}"
         for q, p, t in zip(d.vertex_balls, d.vertex_centers, d.vertex_radii)
     ]
     return "\n".join(rows) + ("\n" if rows else "")
@@ -51,7 +52,15 @@ def vertices_text(d) -> str:
 
 def run(args) -> int:
     from .cli import UserError
-    from .io import atomic_path, atomic_write, read_balls
+    from .io import atomic_path, atomic_write, check_output_path, read_balls
+
+    outs = [("--vertices", args.vertices), ("--neighbors", args.neighbors), ("--output", args.output)]
+    for flag, path in outs:
+        if path:
+            check_output_path(path, flag)
+    given = [str(check_output_path(p).resolve()) for _, p in outs if p]
+    if len(set(given)) < len(given):
+        raise UserError("--vertices, --neighbors and --output must name different files")
 
     if args.balls and args.random is not None:
         raise UserError("give either BALLS or --random N, not both")

@@ -100,7 +100,7 @@ def validate_balls(centers, radii, *, source: str = "input") -> tuple[np.ndarray
         raise BallFileError(f"{source}: ball {i} has a non-finite value: center {c[i]}, radius {r[i]}")
     if (r < 0).any():
         i = int(np.argmax(r < 0))
-        raise BallFileError(f"{source}: ball {i} has a negative radius r = {r[i]!r}")
+        raise BallFileError(f"{source}: ball {i} has a negative radius r = {float(r[i])!r}")
     return np.ascontiguousarray(c), np.ascontiguousarray(r)
 
 
@@ -114,18 +114,45 @@ def read_balls(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     return read_xyzr(path)
 
 
+class OutputPathError(ValueError):
+    """An output path cannot be written: its folder is missing or it names a folder."""
+
+
+def check_output_path(path: str | os.PathLike, what: str = "output") -> Path:
+    """``path`` as a Path if a file can be written there (its folder exists, it is not a folder);
+    else :class:`OutputPathError` naming it. Call it for every output before long work starts."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{what} {path}: is a directory")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputPathError(f"{what} {path}: the directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise OutputPathError(f"{what} {path}: the directory {parent} is not writable")
+    return path
+
+
+def _file_mode() -> int:
+    """Mode of a new file under this process's umask (mkstemp itself creates files 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; on success rename it onto ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left untouched.
+    On any exception the temporary file is removed and ``path`` is left untouched. The folder of
+    ``path`` must exist (:class:`OutputPathError` otherwise: nothing is created); the file gets
+    the mode of a new file under the umask.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path = check_output_path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..granular import GranularParams, GranularSolver, PhaseTimers, kinetic_energy
-from ..io import atomic_path, atomic_write
+from ..io import atomic_path, atomic_write, check_output_path
 from ..sph import SPHModel, SPHState
 
 __all__ = ["Scene", "add_common_arguments", "run_scene", "scene_main", "check_invariants", "RunResult"]
@@ -91,6 +91,12 @@ def _validate(args, name):
     out = Path(args.output) if args.output else Path(f"{name}.usd")
     if out.suffix.lower() not in (".usd", ".usda"):
         raise ValueError(f"--output must end in .usd or .usda, got {str(out)!r}")
+    # every output is checked before the run: a missing folder is an error, never created
+    check_output_path(out, "--output")
+    if args.preview and not args.no_preview:
+        if Path(args.preview).suffix.lower() != ".png":
+            raise ValueError(f"--preview must end in .png, got {args.preview!r}")
+        check_output_path(args.preview, "--preview")
     return out
 
 
