@@ -2212,9 +2212,11 @@ def vertices_entered(
     first_new: int,
     vp: wp.array(dtype=wp.vec3d),
     vt: wp.array(dtype=wp.float64),
+    tol: wp.float64,
     entered: wp.array(dtype=int),
 ):
-    """entered[v] = 1 when an active ball of index >= first_new enters the empty sphere of v."""
+    """entered[v] = 1 when an active ball of index >= first_new enters the empty sphere of v by
+    more than tol x (rmax + |t|) (tangent balls, its generators, do not count)."""
     v = wp.tid()
     P = vp[v]
     t = vt[v]
@@ -2232,7 +2234,7 @@ def vertices_entered(
                     e = g.cell_balls[q]
                     if e < first_new or active[e] == 0:
                         continue
-                    if wp.length(centers[e] - P) - radii[e] < t - wp.float64(1.0e-12) * (rmax + wp.abs(t)):
+                    if wp.length(centers[e] - P) - radii[e] < t - tol * (rmax + wp.abs(t)):
                         entered[v] = 1
                         return
 

@@ -270,14 +270,6 @@ def test_diagram_does_not_depend_on_units(scale):
     np.testing.assert_allclose(ds.vertex_radii / scale, d1.vertex_radii, rtol=1e-9, atol=1e-9)
 
 
-def _assert_edge_ends(d):
-    """Every vertex of four generators ends exactly four edges, and no edge joins a vertex to itself."""
-    ev = d.edge_vertices
-    ends = np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii))
-    assert (ends[d.vertex_degree == 4] == 4).all(), np.nonzero((ends != 4) & (d.vertex_degree == 4))[0]
-    assert not ((ev[:, 0] == ev[:, 1]) & (ev[:, 0] >= 0)).any()
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_one_huge_ball_under_tiny_ones(seed):
     # a floor ball of radius 1000 under balls of radius 0.005-0.02: the start of a trace, solved in
@@ -288,7 +280,7 @@ def test_one_huge_ball_under_tiny_ones(seed):
     c, r = rng.uniform(0, 8, (n, 3)), rng.uniform(0.005, 0.02, n)
     c[0], r[0] = [4.0, 4.0, -1001.0], 1000.0
     d = voronoi.build(c, r)
-    _assert_edge_ends(d)
+    assert _four_edge_ends(d)
     f = np.linalg.norm(c[None] - d.vertex_centers[:, None], axis=2) - r[None] - d.vertex_radii[:, None]
     np.put_along_axis(f, d.vertex_balls, np.inf, axis=1)
     assert f.min() > 0.0  # every vertex sphere empty (no other ball within round-off of it)
@@ -305,7 +297,7 @@ def test_one_ball_far_away():
     rng = np.random.default_rng(3)
     c, r = rng.uniform(0, 10, (300, 3)), rng.uniform(0.5, 1.5, 300)
     c[0] += 1000.0
-    _assert_edge_ends(voronoi.build(c, r))
+    assert _four_edge_ends(voronoi.build(c, r))
 
 
 def test_duplicate_and_hidden_balls():
@@ -517,10 +509,32 @@ def _empty_and_tangent(d, c, r, all_generators=False):
 
 
 def _four_edge_ends(d):
-    """Every non-degenerate vertex ends exactly four edges (one per triple of its quadruple)."""
+    """Every non-degenerate vertex ends exactly four edges (one per triple of its quadruple), and
+    no edge joins a non-degenerate vertex to itself."""
     ev = d.edge_vertices
     ends = np.bincount(ev[ev >= 0], minlength=len(d.vertex_radii))
-    return bool((ends[d.vertex_degree == 4] == 4).all())
+    loop = (ev[:, 0] == ev[:, 1]) & (ev[:, 0] >= 0)
+    return bool((ends[d.vertex_degree == 4] == 4).all() and (d.vertex_degree[ev[loop, 0]] > 4).all())
+
+
+def test_tangent_packing_on_the_floor_of_a_cube():
+    # a packing state of a 20 cube (rmin 0.5; the inscribed r = 10 ball, balls touching each
+    # other to 2e-10 and resting on the walls): a far crossing whose edge a floor ball covers at
+    # once (their common tangent sphere lies beyond the far radius) was traced inwards to a
+    # non-empty vertex, which seeded a run-away of non-empty vertices (the build never ended)
+    import signal
+
+    c, r = read_balls(Path(__file__).parent / "data" / "packing_cube20_rmin05_443.xyzr")
+    old = signal.signal(signal.SIGALRM, lambda *a: (_ for _ in ()).throw(TimeoutError("build ran away")))
+    signal.alarm(120)
+    try:
+        d = voronoi.build(c, r)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert len(d.vertex_radii) < 6 * len(r)
+    assert _empty_and_tangent(d, c, r)
+    assert _four_edge_ends(d)
 
 
 def test_tangent_packing_with_a_ball_on_the_base_plane():

@@ -1080,6 +1080,23 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     ft = np.array([rows_t[i] for i in todo], dtype=np.int64)
     e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), np.array([rows_p[i] for i in todo]),
                          np.full(len(ft), T), np.array([rows_d[i] for i in todo]))
+    # a crossing can be spurious: a ball tangent to the far sphere to round-off whose tangency
+    # with the triple lies beyond the far radius covers the arc inwards at once (balls resting on
+    # one plane and touching each other: their common tangent spheres are "at infinity"); the
+    # trace, which assumes an empty start, then meets a sphere that ball is inside. Such a
+    # crossing has no edge: its hit is dropped (it seeded a run-away of non-empty vertices)
+    if (e >= 0).any():
+        h = np.nonzero(e >= 0)[0]
+        bad = wp.zeros(len(h), dtype=int, device=d)
+        _launch(K.vertices_entered, len(h), [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
+                wp.array(p[h], dtype=wp.vec3d, device=d), wp.array(t[h], dtype=wp.float64, device=d),
+                1.0e-7, bad], d)
+        drop = h[bad.numpy() != 0]
+        if len(drop):
+            keep = np.ones(len(ft), dtype=bool)
+            keep[drop] = False
+            b.work["far_spurious"] = len(drop)
+            ft, e, p, t, f = ft[keep], e[keep], p[keep], t[keep], f[keep]
     hit, _, ids, is_new = b.add_hits(table, ft, e, p, t, f)
     b.work["far_traced"] = len(ft)
     b.work["far_new_vertices"] = int(is_new.sum())
@@ -1299,7 +1316,7 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
         V,
         [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, n0,
          wp.array(d.vertex_centers, dtype=wp.vec3d, device=b.device),
-         wp.array(d.vertex_radii, dtype=wp.float64, device=b.device), entered],
+         wp.array(d.vertex_radii, dtype=wp.float64, device=b.device), 1.0e-12, entered],
         b.device,
     )
     removed = (entered.numpy() != 0) | hid[d.vertex_balls].any(axis=1)
@@ -1423,8 +1440,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
         K.vertices_entered,
         len(pq),
         [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0, wp.array(pp, dtype=wp.vec3d, device=b.device),
-         wp.array(pt, dtype=wp.float64, device=b.device), entered],
-        (6, 7, 8), b.device, b.threads,
+         wp.array(pt, dtype=wp.float64, device=b.device), 1.0e-12, entered],
+        (6, 7, 9), b.device, b.threads,
     )
     ok = (entered.numpy() == 0) & (proot >= 0) & ~dup
     # prior index of each old vertex row (-1: not kept)
