@@ -1069,6 +1069,23 @@ def trace_edge(
     t_tail = wp.float64(2.0) * r_all
     tail = bool(False)
     far_stop = bool(False)
+    # an open arc descending from beyond 2 x the extent (a far crossing traced inwards): its part
+    # down to t_tail lies in the tail of the point of radius t_tail (climbing the other way), so
+    # one first segment covers it with the tail's wedge and far hull alone (``rtail``). Pieces of
+    # huge spheres cut nothing when every ball is nearly tangent to one plane (a flat bed): that
+    # part cost O(n) per segment, O(n) segments per bed (2D grids of balls were quadratic)
+    rtail = bool(False)
+    if tri.kind == TRI_OPEN:
+        if D_hint <= zero:
+            if t0 > wp.float64(2.0) * t_tail:
+                if dir * mu0 < zero:
+                    if tri.alpha > wp.float64(1.0e-6):
+                        g1 = (tri.alpha * t_tail + two * tri.beta) * t_tail + tri.gamma
+                        if g1 > zero:
+                            D_r = dir * (wp.sign(mu0) * wp.sqrt(g1) - s0)
+                            if D_r > zero:
+                                D = D_r
+                                rtail = True
     # the search covers the arc in segments [D_lo, D]: the part before D_lo is certified, and the
     # best root found so far (possibly beyond D) is kept across segments
     D_lo = zero
@@ -1100,6 +1117,11 @@ def trace_edge(
         big1 = S1[3] > big_r
         big2 = S2[3] > big_r
         big3 = S3[3] > big_r
+        if rtail:  # no piece tests in that segment (the wedge covers it)
+            big0 = False
+            big1 = False
+            big2 = False
+            big3 = False
         # corner tables only for big pieces (the only ones tested at their corners)
         M0 = wp.mat44d()
         M1 = wp.mat44d()
@@ -1129,22 +1151,26 @@ def trace_edge(
         Papex = trisector_point(tri, t_end, mu_end)
         MT = wp.mat44d()
         far_hull = bool(False)
-        if tail:
-            k1s = mu_end / (tri.alpha * t_end + tri.beta) * dir
+        wedge = tail or rtail
+        if wedge:
+            tdir = dir  # the direction of the wedge: climbing from the apex
+            if rtail:
+                tdir = -dir
+            k1s = mu_end / (tri.alpha * t_end + tri.beta) * tdir
             k2s = one / wp.sqrt(tri.alpha)
-            n1 = dir * tri.nh + k1s * tri.q1
-            n2 = dir * tri.nh + k2s * tri.q1
+            n1 = tdir * tri.nh + k1s * tri.q1
+            n2 = tdir * tri.nh + k2s * tri.q1
             h1 = wp.dot(n1, A)
             h2 = wp.dot(n2, A)
             # the tail up to the far radius (roots past it are dropped) also lies in the hull of
             # that one convex piece: a ball must pass both tests (the wedge alone lets through
             # every ball nearly tangent to the limiting half-space: a flat bed of balls)
             gF = (tri.alpha * t_far + two * tri.beta) * t_far + tri.gamma
-            sF = dir * wp.sqrt(wp.max(gF, zero))
-            DT = dir * (sF - send)
+            sF = tdir * wp.sqrt(wp.max(gF, zero))
+            DT = tdir * (sF - send)
             if DT > zero:
-                RT = range_on_arc(tri, send, dir, DT, t_end, t_far, mu_end, sF)
-                MT = corner_table(tri, A, ra, piece_hull(tri, send, dir, wp.float64(4.0) * DT, 0,
+                RT = range_on_arc(tri, send, tdir, DT, t_end, t_far, mu_end, sF)
+                MT = corner_table(tri, A, ra, piece_hull(tri, send, tdir, wp.float64(4.0) * DT, 0,
                                                          t_end, mu_end, t_far, sF, RT))
                 far_hull = True
         RA = ra + rmax + two * tcap
@@ -1164,7 +1190,7 @@ def trace_edge(
         k1 = cell_coord(g, hi[2], g.nz)
         if lo[0] > hi[0] or lo[1] > hi[1] or lo[2] > hi[2]:
             i1 = i0 - 1
-        if tail:
+        if wedge:
             i0 = 0
             j0 = 0
             k0 = 0
@@ -1174,10 +1200,13 @@ def trace_edge(
         RA2 = RA * RA
         RB2 = RB * RB
         RC2 = RC * RC
-        use_bb = big0 or big1 or big2 or big3 or tail  # region_bits tests the ball boxes too
+        use_bb = big0 or big1 or big2 or big3 or wedge  # region_bits tests the ball boxes too
         RAb2 = (ra + two * tcap) * (ra + two * tcap)
         RBb2 = (rb + two * tcap) * (rb + two * tcap)
         RCb2 = (rc + two * tcap) * (rc + two * tcap)
+        if rtail:  # no bit 1 (pieces): box distances are never below a negative bound
+            RA2 = -one
+            RAb2 = -one
         bi0 = i0 / 4
         bj0 = j0 / 4
         bk0 = k0 / 4
@@ -1198,10 +1227,10 @@ def trace_edge(
               ck1 = wp.min(k1, kb * 4 + 3)
               blo = g.lower + wp.vec3d(wp.float64(ci0) * g.h, wp.float64(cj0) * g.h, wp.float64(ck0) * g.h)
               bhi = g.lower + wp.vec3d(wp.float64(ci1 + 1) * g.h, wp.float64(cj1 + 1) * g.h, wp.float64(ck1 + 1) * g.h)
-              if not tail and not cell_near(blo, bhi, SU, rmax):
+              if not wedge and not cell_near(blo, bhi, SU, rmax):
                   continue  # every piece ball lies in SU: no bit 1 here, and no tail
               bb = region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
-                               M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
+                               M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
               if bb != 0 and use_bb:
                   bid = (kb * ((g.ny + 3) / 4) + jb) * ((g.nx + 3) / 4) + ib
                   bb = refine_bits(bb, blo, bhi, g.block_lo[bid], g.block_hi[bid], A, B, C, RAb2, RBb2, RCb2,
@@ -1214,13 +1243,13 @@ def trace_edge(
                   for ii in range(ci0, ci1 + 1):
                     clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
                     chi = clo + wp.vec3d(g.h, g.h, g.h)
-                    if not tail and not cell_near(clo, chi, SU, rmax):
+                    if not wedge and not cell_near(clo, chi, SU, rmax):
                         continue
                     cell = (kk * g.ny + jj) * g.nx + ii
                     bits = int(1)
                     if use_bb:
                         bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
-                                           M0, M1, M2, M3, D0, D1, D2, D3, rmax, tail, apex, n1, h1, k1s, n2, h2, k2s, ra)
+                                           M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
                     if bits != 0 and use_bb:
                         bits = refine_bits(bits, clo, chi, g.cell_lo[cell], g.cell_hi[cell], A, B, C, RAb2, RBb2,
                                            RCb2, S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1,
@@ -1283,6 +1312,7 @@ def trace_edge(
         D_lo = D
         t_lo = t_end
         mu_lo = mu_end
+        rtail = False
         if rs.e >= 0:
             # towards a root known beyond D, but at most doubling the certified length: a far
             # root of one ball must not make one huge segment (fat pieces) when a nearer root of
