@@ -75,3 +75,36 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="increase"):
         w.write_frame(1, np.zeros((1, 3)), np.ones(1))
     w.abort()
+
+
+def test_widths_round_down_and_exact_primvars(tmp_path):
+    out = tmp_path / "p.usd"
+    rng = np.random.default_rng(4)
+    x, r = rng.uniform(0, 20, (200, 3)), rng.uniform(0.5, 1.5, 200)
+    w = UsdWriter(out, fps=1.0, exact=True)
+    w.write_frame(0, x, r)
+    w.close()
+    st = Usd.Stage.Open(str(out))  # kept: a prim is valid only while its stage lives
+    prim = st.GetPrimAtPath("/World/balls")
+    widths = np.array(UsdGeom.Points(prim).GetWidthsAttr().Get(0), dtype=np.float64)
+    assert (widths <= 2 * r).all() and np.allclose(widths, 2 * r, rtol=1e-6)
+    pv = UsdGeom.PrimvarsAPI(prim)
+    np.testing.assert_array_equal(np.array(pv.GetPrimvar("vdswarp:centers").Get(0)), x)
+    np.testing.assert_array_equal(np.array(pv.GetPrimvar("vdswarp:radii").Get(0)), r)
+
+
+def test_parts_folder_of_something_else_is_never_deleted(tmp_path):
+    out = tmp_path / "o.usd"
+    parts = tmp_path / "o.usd.parts"
+    parts.mkdir()
+    (parts / "junk").write_text("mine")
+    with pytest.raises(ValueError, match="not the parts folder"):
+        UsdWriter(out, fps=30.0)
+    assert (parts / "junk").read_text() == "mine"
+    # an interrupted run's streams are replaced
+    (parts / "junk").unlink()
+    (parts / "points").write_text("stale")
+    w = UsdWriter(out, fps=30.0)
+    w.write_frame(0, np.zeros((1, 3)), np.ones(1))
+    w.close()
+    assert out.exists() and not parts.exists()

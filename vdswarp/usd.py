@@ -9,13 +9,19 @@ The stage (z up, ``metersPerUnit`` = 1, ``timeCodesPerSecond`` = ``framesPerSeco
 start/end time codes = first/last frame written):
 
 - ``/World/balls``: ``UsdGeom.Points`` with time-sampled ``points`` [m], ``widths`` = 2 r [m]
-  (vertex interpolation), ``velocities`` [m/s], ``ids`` (stable ball ids) and ``extent``.
+  (vertex interpolation), ``velocities`` [m/s], ``ids`` (stable ball ids) and ``extent``. The
+  schema's types are 32-bit floats: widths are rounded down (a drawn ball is never larger than
+  the ball), positions to the nearest float. With ``exact=True`` (packings) the float64 values
+  are also written as ``primvars:vdswarp:centers`` (``double3[]``) and
+  ``primvars:vdswarp:radii`` (``double[]``): a packing valid to 1e-9 stays valid there, while
+  float32 positions can overlap by ~1e-7 of the coordinates.
 - ``/World/<name>``: each container or obstacle as a static ``UsdGeom.Mesh``.
 - ``/World/instancer`` (``instancer=True``): a ``UsdGeom.PointInstancer`` of a unit sphere with
   time-sampled ``positions``, ``scales`` = r, ``protoIndices`` and ``ids``, for viewers that draw
   points poorly; the Points prim is then made invisible.
 
-A writer can be checkpointed (:meth:`UsdWriter.checkpoint` gives the stream sizes) and reopened
+The parts folder is replaced when it holds only a previous run's streams (an interrupted run);
+anything else there is an error, never deleted. A writer can be checkpointed (:meth:`UsdWriter.checkpoint` gives the stream sizes) and reopened
 with :meth:`UsdWriter.resume`, which truncates the streams to the checkpoint, so a resumed run
 writes the same file as an uninterrupted one.
 """
@@ -38,12 +44,21 @@ SUFFIXES = (".usd", ".usda")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-def _vec3_text(a: np.ndarray) -> str:
-    a = np.asarray(a, dtype=np.float32).reshape(-1, 3)
+def _vec3_text(a: np.ndarray, fmt: str = "%.9g", dtype=np.float32) -> str:
+    a = np.asarray(a, dtype=dtype).reshape(-1, 3)
     if len(a) == 0:
         return "[]"
-    s = ("(%.9g, %.9g, %.9g), " * len(a)) % tuple(a.ravel().tolist())
+    s = (f"({fmt}, {fmt}, {fmt}), " * len(a)) % tuple(a.ravel().tolist())
     return "[" + s[:-2] + "]"
+
+
+def _float32_down(a: np.ndarray) -> np.ndarray:
+    """float32 values not above the float64 ones (a rounded-up width would overlap a neighbour)."""
+    a = np.asarray(a, dtype=np.float64)
+    f = a.astype(np.float32)
+    up = f.astype(np.float64) > a
+    f[up] = np.nextafter(f[up], np.float32(-np.inf))
+    return f
 
 
 def _scalar_text(a: np.ndarray, fmt: str = "%.9g") -> str:
@@ -66,8 +81,10 @@ class UsdWriter:
 
     _STREAMS = ("extent", "points", "widths", "velocities", "ids")
     _INST_STREAMS = ("i_positions", "i_scales", "i_proto", "i_ids")
+    _EXACT_STREAMS = ("x_centers", "x_radii")
 
-    def __init__(self, path, *, fps: float, instancer: bool = False, root: str = "World", _resume=None):
+    def __init__(self, path, *, fps: float, instancer: bool = False, root: str = "World", exact: bool = False,
+                 _resume=None):
         self.path = Path(path)
         if self.path.suffix.lower() not in SUFFIXES:
             raise ValueError(f"USD output must end in {' or '.join(SUFFIXES)}, got {str(path)!r}")
@@ -77,13 +94,15 @@ class UsdWriter:
             raise ValueError(f"root prim name {root!r} is not a valid USD identifier")
         self.fps = float(fps)
         self.instancer = bool(instancer)
+        self.exact = bool(exact)
         self.root = root
         self.parts = self.path.with_name(self.path.name + ".parts")
-        names = self._STREAMS + (self._INST_STREAMS if self.instancer else ())
+        names = (self._STREAMS + (self._INST_STREAMS if self.instancer else ())
+                 + (self._EXACT_STREAMS if self.exact else ()))
         if _resume is None:
             if self.parts.exists():
-                shutil.rmtree(self.parts)
-            self.parts.mkdir(parents=True)
+                self._remove_stale_parts()
+            self.parts.mkdir()
             self.meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
             self.first_frame = None
             self.last_frame = None
@@ -103,6 +122,18 @@ class UsdWriter:
                 with np.load(self.parts / f"mesh_{name}.npz") as z:
                     self.meshes[name] = (z["vertices"], z["faces"])
         self.closed = False
+
+    def _remove_stale_parts(self) -> None:
+        """Remove the parts folder of an earlier (interrupted) run; refuse anything else."""
+        ours = set(self._STREAMS + self._INST_STREAMS + self._EXACT_STREAMS)
+        entries = list(self.parts.iterdir()) if self.parts.is_dir() else None
+        if entries is None or any(
+            not e.is_file() or not (e.name in ours or (e.name.startswith("mesh_") and e.name.endswith(".npz")))
+            for e in entries
+        ):
+            raise ValueError(f"{self.parts} exists and is not the parts folder of a vdswarp USD output: "
+                             "move it away or choose another --output")
+        shutil.rmtree(self.parts)
 
     # -- content -----------------------------------------------------------------------------------
     def add_mesh(self, name: str, vertices, faces) -> None:
@@ -142,9 +173,12 @@ class UsdWriter:
         f = self._files
         f["extent"].write(key + _vec3_text(np.stack([lo, hi])) + ",\n")
         f["points"].write(key + pts + ",\n")
-        f["widths"].write(key + _scalar_text(2.0 * r) + ",\n")
+        f["widths"].write(key + _scalar_text(_float32_down(2.0 * r)) + ",\n")
         f["velocities"].write(key + _vec3_text(v) + ",\n")
         f["ids"].write(key + _scalar_text(ids.astype(np.int64), "%d") + ",\n")
+        if self.exact:
+            f["x_centers"].write(key + _vec3_text(x, "%.17g", np.float64) + ",\n")
+            f["x_radii"].write(key + _scalar_text(r, "%.17g") + ",\n")
         if self.instancer:
             f["i_positions"].write(key + pts + ",\n")
             f["i_scales"].write(key + _vec3_text(np.repeat(r[:, None], 3, axis=1)) + ",\n")
@@ -164,6 +198,7 @@ class UsdWriter:
             "path": str(self.path),
             "fps": self.fps,
             "instancer": self.instancer,
+            "exact": self.exact,
             "root": self.root,
             "first_frame": self.first_frame,
             "last_frame": self.last_frame,
@@ -178,7 +213,8 @@ class UsdWriter:
         if not parts.is_dir():
             raise ValueError(f"cannot resume USD output: {parts} is missing")
         return cls(
-            meta["path"], fps=meta["fps"], instancer=meta["instancer"], root=meta["root"], _resume=meta
+            meta["path"], fps=meta["fps"], instancer=meta["instancer"], root=meta["root"],
+            exact=meta.get("exact", False), _resume=meta
         )
 
     # -- assembly ----------------------------------------------------------------------------------
@@ -215,6 +251,9 @@ class UsdWriter:
                 self._attr(out, "float[] widths", "widths")
                 self._attr(out, "vector3f[] velocities", "velocities")
                 self._attr(out, "int64[] ids", "ids")
+                if self.exact:
+                    self._attr(out, "double3[] primvars:vdswarp:centers", "x_centers")
+                    self._attr(out, "double[] primvars:vdswarp:radii", "x_radii")
                 out.write("    }\n")
                 for name, (v, f) in self.meshes.items():
                     lo, hi = (v.min(axis=0), v.max(axis=0)) if len(v) else (np.zeros(3), np.zeros(3))
