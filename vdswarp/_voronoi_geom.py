@@ -14,6 +14,10 @@ def _edge_inputs(d, edges):
     ev = np.concatenate([d.edge_vertices, -np.ones((len(d.closed_edges), 2), dtype=np.int64)]).astype(np.int32)
     ed = np.concatenate([d.edge_dirs, np.ones(len(d.closed_edges))])
     ids = np.arange(len(eb)) if edges is None else np.asarray(edges, dtype=np.int64).ravel()
+    if len(ids) and (ids.min() < 0 or ids.max() >= len(eb)):
+        bad = int(ids[(ids < 0) | (ids >= len(eb))][0])
+        raise ValueError(f"edge index {bad} out of range: the diagram has {len(d.edge_balls)} edges and "
+                         f"{len(d.closed_edges)} closed edges (indices 0..{len(eb) - 1})")
     dev = "cpu"
     return (
         ids,

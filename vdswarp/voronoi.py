@@ -261,10 +261,12 @@ class Diagram:
 
         Args:
             radius: wanted empty-sphere radius [length].
-            edges: edge indices to look at (default: all edges).
+            edges: edge indices to look at (default: all edges): ``0 .. E-1`` are the rows of
+                ``edge_balls``, ``E .. E+C-1`` the closed edges (row ``k - E`` of ``closed_edges``).
 
         Returns:
-            (edge_index, points): shape (P,) and (P, 3); an edge can give 0, 1 or 2 points.
+            (edge_index, points): shape (P,) and (P, 3), indices numbered as ``edges``; an edge
+            can give 0, 1 or 2 points.
         """
         return _edge_points_at_radius(self, float(radius), edges)
 
