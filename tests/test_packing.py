@@ -298,7 +298,7 @@ def test_mesh_wall_tangent_on_a_curved_mesh_touches_the_surface(tmp_path):
 
 def test_one_row_simple_cubic_box():
     """A 2r x 2r x 2rk box holds exactly a column of k balls at the simple cubic sites; a
-    2rk x 2r x 2r box a row (a 2D layer is not forced: lowest-first builds hexagonal rows)."""
+    2rk x 2r x 2r box a row."""
     r = 1.0
     res = packing.pack(packing.Box(2.0, 2.0, 10.0), radius=r)
     assert res.stats["count"] == 5
@@ -307,6 +307,82 @@ def test_one_row_simple_cubic_box():
     res = packing.pack(packing.Box(8.0, 2.0, 2.0), radius=r)
     assert res.stats["count"] == 4
     np.testing.assert_allclose(np.sort(res.centers[:, 0]), [1, 3, 5, 7], atol=1e-9)
+
+
+@pytest.mark.parametrize("L, n", [((12, 12, 4), 9), ((8, 8, 4), 4), ((8, 8, 8), 8), ((12, 12, 12), 27), ((16, 16, 16), 64)])
+def test_exact_multiple_boxes_hold_the_simple_cubic_count(L, n):
+    """A box an exact multiple of 2r holds the simple cubic lattice; the default keeps it where
+    lowest-first's hexagonal rows hold fewer (12 x 12 x 4 with r = 2 gave 8, the 12-cube 23)."""
+    res = packing.pack(packing.Box(*L), radius=2.0)
+    assert res.stats["count"] >= n
+    assert _inside_box(res.centers, res.radii, L) and _no_overlap(res.centers, res.radii)
+
+
+def test_narrow_cylinders_equal_radii():
+    """Cylinders with D <= 4r: D = 2r is a stack on the axis (6 balls in H = 40 with r = 3); D = 4r
+    has two balls per layer, layers turned by 90 degrees (9 layers); both gave 1 ball before."""
+    res = packing.pack(packing.Cylinder(6, 40), radius=3.0)
+    assert res.stats["count"] == 6
+    np.testing.assert_allclose(res.centers[:, :2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.sort(res.centers[:, 2]), [3, 9, 15, 21, 27, 33], atol=1e-9)
+    for D, n in ((12, 18), (8, 7), (12.5, 19)):
+        res = packing.pack(packing.Cylinder(D, 40), radius=3.0)
+        assert res.stats["count"] >= n
+        assert _inside_cylinder(res.centers, res.radii, D, 40) and _no_overlap(res.centers, res.radii)
+
+
+@pytest.mark.parametrize(
+    "cont, kw, n",
+    [
+        (("box", 7, 30, 30), dict(rmin=1.0), 80),
+        (("box", 6, 30, 30), dict(rmin=1.0, rmax=3.0), 80),
+        (("cyl", 10, 40), dict(rmin=1.0), 30),
+        (("cyl", 6, 40), dict(rmin=2.0, rmax=3.0), 5),
+        (("cyl", 40, 6), dict(rmin=1.0), 120),
+    ],
+)
+def test_thin_containers_different_radii(cont, kw, n):
+    """Dense with different radii starts from one inscribed ball; where it touches two opposite
+    walls (a slab, a narrow or a flat cylinder) no sphere tangent to it and three other objects
+    existed and the packing stopped at 1 ball (``--algorithm V``: 94 in the 7 x 30 x 30 box)."""
+    c = packing.Box(*cont[1:]) if cont[0] == "box" else packing.Cylinder(*cont[1:])
+    res = packing.pack(c, **kw)
+    assert res.stats["count"] >= n
+    assert res.radii.min() >= kw["rmin"] and res.radii.max() <= kw.get("rmax", math.inf)
+    if cont[0] == "box":
+        assert _inside_box(res.centers, res.radii, cont[1:])
+    else:
+        assert _inside_cylinder(res.centers, res.radii, *cont[1:])
+    assert _no_overlap(res.centers, res.radii)
+    assert res.stats["volume_fraction"] > 0.5
+
+
+@pytest.mark.parametrize(
+    "cont, r, algorithm, n",
+    [(("box", 12, 12, 4), 2.0, "V", 4), (("box", 6, 30, 30), 3.0, "VE", 10), (("cyl", 60, 6), 3.0, "V", 40),
+     (("cyl", 6, 40), 3.0, "VE", 3)],
+)
+def test_V_and_VE_in_containers_exactly_2r_thick(cont, r, algorithm, n):
+    """A Voronoi vertex or edge point off the mid-plane of a slab exactly 2r thick never held a
+    ball: 0 balls. Candidates are moved the least into the region where a ball fits the walls."""
+    c = packing.Box(*cont[1:]) if cont[0] == "box" else packing.Cylinder(*cont[1:])
+    res = packing.pack(c, radius=r, algorithm=algorithm)
+    assert res.stats["count"] >= n
+    if cont[0] == "box":
+        assert _inside_box(res.centers, res.radii, cont[1:])
+    else:
+        assert _inside_cylinder(res.centers, res.radii, *cont[1:])
+    assert _no_overlap(res.centers, res.radii)
+
+
+def test_radii_are_never_below_rmin():
+    """Balls that fit rmin only to round-off were emitted at rmin - 1e-11 L (0.99999999980 for
+    rmin 1): every radius is now in [rmin, rmax] exactly, still without overlaps."""
+    res = packing.pack(packing.Box(20, 20, 20), rmin=1.0, algorithm="VE")
+    assert res.radii.min() >= 1.0 and (res.radii == 1.0).any()
+    assert _no_overlap(res.centers, res.radii)
+    res = packing.pack(packing.Box(20, 20, 20), rmin=1.0, rmax=2.0)
+    assert res.radii.min() >= 1.0 and res.radii.max() <= 2.0
 
 
 def test_cube_holding_exactly_one_ball():
@@ -380,6 +456,61 @@ def test_cli_outputs_and_stats(tmp_path):
 # -- bad input ---------------------------------------------------------------------------------
 
 
+def test_singular_tangent_system_is_skipped():
+    """Four wall planes of a torus whose float32 normals lie in one meridian plane: rank 3, yet
+    the cofactor test passed them (|u1| ~ 1e-9) and the batched solve raised 'Singular matrix'
+    (``vdswarp pack mesh torus.obj --radius 1``). Now the candidate is skipped, the rest solved."""
+    A1 = np.array([[-0.4527934646563147, 0.13735339473086683, -0.8809722602445762, -1.0, 0.0],
+                   [0.9161057087818627, -0.27789762711853017, -0.289003873986442, -1.0, 0.0],
+                   [-0.9523763602612619, 0.288900210671582, 0.09754966268227876, -1.0, 0.0],
+                   [-0.8448483433069808, 0.25628193925803944, -0.46962841100341074, -1.0, 0.0]])
+    B1 = np.array([-7.69123636395722, 6.554799983182142, -12.875698556672814, -11.760484041448986])
+    A2, B2 = packing._stack_rows([packing._rows_ball([[3.0, 3, 3]], [1.0])] + [packing._rows_plane(p) for p in
+                                  ([1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0])])
+    c, t, ok = packing.tangent_spheres(np.stack([A1, A2[0]]), np.stack([B1, B2[0]]))
+    assert not ok[0].any() and ok[1].any()
+    k = np.nonzero(ok[1])[0][0]
+    np.testing.assert_allclose(c[1, k], t[1, k], rtol=1e-12)  # touches the three planes
+
+
+def test_mesh_smaller_than_a_ball_is_an_error(tmp_path, capsys):
+    out = tmp_path / "o.xyzr"
+    rc = cli_main(["pack", "mesh", str(MESHES / "bunny.obj"), "--radius", "5", "--output", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and not out.exists()
+    assert err.count("\n") == 1 and "radius 5" in err and "largest inscribed ball" in err
+    with pytest.raises(ValueError, match="no ball of radius 5"):
+        packing.pack(packing.MeshContainer(MESHES / "bunny.obj"), radius=5.0)
+
+
+def test_max_balls_below_one_is_an_error(capsys):
+    for m in (0, -2):
+        with pytest.raises(ValueError, match="max_balls"):
+            packing.pack(packing.Box(10, 10, 10), radius=1.0, max_balls=m)
+        assert cli_main(["pack", "cube", "--size", "10", "--radius", "1", "--max-balls", str(m), "--quiet"]) == 2
+        assert "--max-balls" in capsys.readouterr().err
+    assert packing.pack(packing.Box(10, 10, 10), radius=1.0, max_balls=1).stats["count"] == 1
+
+
+def test_mesh_error_texts(tmp_path, capsys):
+    """A missing file says so only; an open mesh suggests repairing it (not an SPH option)."""
+    assert cli_main(["pack", "mesh", str(tmp_path / "none.obj"), "--radius", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "no such mesh file" in err and "closed" not in err
+    with pytest.raises(ValueError) as e:
+        packing.MeshContainer(MESHES / "bunny_with_holes.obj")
+    assert "repair" in str(e.value) and "two-sided" not in str(e.value)
+
+
+def test_progress_line_clears_the_previous_one(capsys):
+    p = packing._Progress(False, "dense")
+    p("a long message " * 4, force=True)
+    p("short", force=True)
+    first, second = capsys.readouterr().err.split("\r")[1:]
+    assert len(second) >= len(first) and second.rstrip().endswith("short")
+
+
+
 @pytest.mark.parametrize("name", ["bunny_with_holes.obj", "mug_nonmanifold.obj"])
 def test_open_meshes_are_refused(name, capsys):
     with pytest.raises(ValueError, match="not closed"):
@@ -399,6 +530,9 @@ def test_open_meshes_are_refused(name, capsys):
         (["cube", "--size", "10"], "radius"),
         (["cube", "--size", "10", "--radius", "1", "--output", "x.usdc"], "unknown format"),
         (["cylinder", "--diameter", "5", "--radius", "1"], "--height"),
+        (["cube", "--size", "10", "--diameter", "5", "--radius", "1"], "--diameter"),
+        (["cylinder", "--diameter", "5", "--height", "5", "--scale", "3", "--radius", "1"], "--scale"),
+        (["mesh", str(MESHES / "bunny.obj"), "--size", "10", "--radius", "1"], "--size"),
     ],
 )
 def test_bad_inputs_clear_errors(argv, msg, capsys):

@@ -26,7 +26,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--box", type=float, nargs=3, metavar=("LX", "LY", "LZ"), help="box sides")
     p.add_argument("--diameter", type=float, help="cylinder diameter D")
     p.add_argument("--height", type=float, help="cylinder height H")
-    p.add_argument("--scale", type=float, default=1.0, help="mesh scale factor (default 1)")
+    p.add_argument("--scale", type=float, help="mesh scale factor (default 1)")
     p.add_argument("--radius", type=float, help="equal radii r")
     p.add_argument("--rmin", type=float, help="smallest radius (different radii)")
     p.add_argument("--rmax", type=float, help="largest radius (default: unbounded)")
@@ -40,9 +40,28 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+#: the container options and the containers they apply to
+_FLAGS = {
+    "--size": ("size", ("cube", "box")),
+    "--box": ("box", ("cube", "box")),
+    "--diameter": ("diameter", ("cylinder",)),
+    "--height": ("height", ("cylinder",)),
+    "--scale": ("scale", ("mesh",)),
+    "a mesh path": ("path", ("mesh",)),
+}
+
+
+def _check_flags(a):
+    """A container option given for a container it does not apply to is an error naming it."""
+    for flag, (attr, kinds) in _FLAGS.items():
+        if getattr(a, attr) is not None and a.container not in kinds:
+            raise UserError(f"{flag} does not apply to '{a.container}' (only to {' and '.join(kinds)})")
+
+
 def _container(a):
     from . import packing
 
+    _check_flags(a)
     if a.container in ("cube", "box"):
         if a.box is not None and a.size is not None:
             raise UserError("give either --size or --box, not both")
@@ -57,7 +76,7 @@ def _container(a):
         return packing.Cylinder(a.diameter, a.height)
     if not a.path:
         raise UserError("'mesh' needs a mesh file: vdswarp pack mesh PATH")
-    return packing.MeshContainer(a.path, scale=a.scale)
+    return packing.MeshContainer(a.path, scale=1.0 if a.scale is None else a.scale)
 
 
 def _check_output(path):
@@ -102,6 +121,8 @@ def run(a) -> int:
     for flag, path in (("--stats", a.stats), ("--plot", a.plot)):
         if path:
             check_output_path(path, flag)
+    if a.max_balls < 1:
+        raise UserError(f"--max-balls must be at least 1, got {a.max_balls}")
     cont = _container(a)
     res = packing.pack(
         cont, radius=a.radius, rmin=a.rmin, rmax=a.rmax, algorithm=a.algorithm, seed=a.seed,
@@ -115,7 +136,8 @@ def run(a) -> int:
         elif ext.startswith(".usd"):
             from .usd import UsdWriter
 
-            w = UsdWriter(a.output, fps=1.0)  # one frame: the packing (UsdGeom.Points, widths = 2 r)
+            # one frame: the packing (UsdGeom.Points, widths = 2 r) with its float64 values as primvars
+            w = UsdWriter(a.output, fps=1.0, exact=True)
             w.write_frame(0, res.centers, res.radii)
             w.close()
         else:

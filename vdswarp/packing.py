@@ -4,14 +4,16 @@ diagram of balls (thesis section 6.1, chapter 7.1).
 Placement is fixed: a box occupies [0, LX] x [0, LY] x [0, LZ]; a cylinder has the z axis as its
 axis, its base at z = 0 and its top at z = H; a mesh keeps its own coordinates (times ``scale``).
 Every accepted ball lies inside the container and overlaps no other ball (to 1e-11 of the container
-size); scaffolding generators are never counted.
+size), with rmin <= radius <= rmax; scaffolding generators are never counted.
 
 Algorithms (``algorithm=``):
 
 - ``"V"`` (thesis Algorithms 6.1.1/6.1.2): each iteration builds the diagram of the scaffolding and
   the packed balls; candidates are its vertices (empty spheres tangent to four generators), largest
-  void first. Equal radii: a vertex whose empty sphere holds a ball of radius r; different radii:
-  the ball of radius min(empty radius, wall clearance, rmax) >= rmin.
+  void first. Equal radii: a vertex whose empty sphere holds a ball of radius r, the vertex moved
+  the least into the region where such a ball fits the box or cylinder walls (in a slab exactly 2r
+  thick no vertex lies on the mid-plane); different radii: the ball of radius
+  min(empty radius, wall clearance, rmax) >= rmin.
 - ``"VE"``: vertices plus the exact points of Voronoi edges where the empty sphere has the wanted
   radius (r, or rmax and rmin), so the new ball touches three balls (the thesis sampled Bezier points).
 - ``"dense"`` (default): tightest fit instead of largest void.
@@ -20,7 +22,14 @@ Algorithms (``algorithm=``):
   planes and the cylinder wall: for three balls they are exactly the points of Voronoi edges where
   the empty sphere has radius r (``Diagram.edge_points_at_radius``; a test cross-checks the two).
   They are generated locally around each new ball (its neighbours within 4r), kept in a heap and
-  re-validated when popped, so one insertion costs O(neighbours^2), not a rebuild.
+  re-validated when popped, so one insertion costs O(neighbours^2), not a rebuild. In a cylinder
+  with D <= 4r a ball may touch only the ball below and the wall (D = 2r: a stack on the axis), so
+  the lowest such centre, across the axis, is a candidate too (``_cylinder_over_ball``).
+  Lowest-first builds hexagonal rows, which in a box a small exact multiple of 2r hold fewer balls
+  than the simple cubic lattice (12 x 12 x 4, r = 2: 8 against 9). Where the lattice alone holds at
+  least as many as the lowest-first run, lowest-first is run again from the lattice (filling any
+  room left) and the packing with more balls is kept (ties: the plain run). Large boxes never pay
+  for the second run (60-cube, r = 3: lattice 1000 < 1169).
   Different radii: largest-first, with exact wall-tangent spheres added to the Voronoi candidates:
   sphere tangent to a plane and the three balls of a Voronoi edge, two planes and the two balls of a
   face, three planes and a ball (linear in (x, y, z, t, |x|^2 - t^2), one quadratic), and to the
@@ -34,10 +43,19 @@ Algorithms (``algorithm=``):
   one or two balls. Where the contact stays inside a face the sphere touches the mesh exactly
   (float32 mesh queries: to ~1e-6 of the size, inside the validity margin). ``mesh_push=True`` adds
   the older ProtoSphere-like push (no gain in coverage, 1.3-1.7x the time).
+  Where the first, inscribed ball touches two opposite walls (a slab, a narrow or flat cylinder)
+  no sphere tangent to it and three other objects exists; the first iteration therefore also
+  takes the spheres touching the walls only (``_container_spheres``), and a cylinder adds spheres
+  on its axis touching two objects (the wall touches them all round), rings beside axis stacks
+  (two balls + wall + a meridian plane) and spheres at mid-height touching floor, top, wall and a
+  ball. Radii are raised to rmin exactly where the fit reaches rmin only to round-off.
   Batched: per iteration all candidates are fitted, and a maximal set of non-conflicting ones within
   ``batch_ratio`` of the largest is accepted at once; the diagram is updated once per iteration.
   Candidates stay in a pool until something takes their room; the wall does not move, so each
   candidate's wall clearance is queried once and only its gap to the balls is refitted.
+
+A run that places no ball is an error (``ValueError`` naming the radius and the container's
+largest inscribed ball; for a mesh an estimate on a grid), as is ``max_balls`` < 1.
 
 Mesh scaffolding: zero-radius generators on the surface, half area-uniform and half drawn with
 weight 1/thickness^2 (thickness along the inward normal by ``wp.mesh_query_ray``), so thin parts
@@ -126,6 +144,17 @@ class Box(_Container):
     def first_lowest(self, r):
         return np.full(3, r)
 
+    def cubic_sites(self, r):
+        """Centres (k, 3) of the simple cubic lattice of spacing 2r from the corner at the origin,
+        lowest (z, y, x) first: floor(L / 2r) sites per axis."""
+        n = [int(math.floor(L / (2 * r) * (1 + 1e-12))) for L in self.hi]
+        z, y, x = np.meshgrid(*[r + 2 * r * np.arange(k) for k in n[::-1]], indexing="ij")
+        return np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+
+    def clip_centres(self, p, r):
+        """Points (n, 3) moved the least to where a ball of radius r fits: [r, L - r] per axis."""
+        return np.clip(p, r, np.maximum(self.hi - r, r))
+
 
 @dataclass
 class Cylinder(_Container):
@@ -156,6 +185,16 @@ class Cylinder(_Container):
     def first_lowest(self, r):
         return np.array([0.0, -(self.cyl_radius - r), r])
 
+    def clip_centres(self, p, r):
+        """Points (n, 3) moved the least to where a ball of radius r fits: z into [r, H - r] and
+        the distance from the axis down to R - r."""
+        q = np.array(p, dtype=np.float64)
+        q[:, 2] = np.clip(q[:, 2], r, max(self.height - r, r))
+        rho = np.hypot(q[:, 0], q[:, 1])
+        s = np.where(rho > self.cyl_radius - r, max(self.cyl_radius - r, 0.0) / np.maximum(rho, 1e-300), 1.0)
+        q[:, :2] *= s[:, None]
+        return q
+
 
 class MeshContainer(_Container):
     """A closed triangle mesh (kept in its own coordinates, times ``scale``).
@@ -165,17 +204,22 @@ class MeshContainer(_Container):
     """
 
     def __init__(self, path, *, scale: float = 1.0):
-        from .sph import load_mesh
+        from pathlib import Path
+
+        from .sph import _edge_defects, load_mesh
 
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"mesh scale must be positive and finite, got {scale!r}")
-        try:
-            self.mesh = load_mesh(path, require_closed=True, scale=scale)
-        except ValueError as e:
+        if not Path(path).is_file():
+            raise ValueError(f"{path}: no such mesh file")
+        self.mesh = load_mesh(path, require_closed=False, scale=scale)
+        boundary, nonmanifold = _edge_defects(np.asarray(self.mesh.faces))
+        if boundary or nonmanifold:
             raise ValueError(
-                f"{e}. Packing needs a closed mesh: an open or non-manifold surface has no inside, "
-                "so it is refused rather than packed (repair it first, e.g. close holes in MeshLab)"
-            ) from None
+                f"{path}: mesh is not closed ({boundary} boundary edges, {nonmanifold} non-manifold "
+                "edges): packing needs a closed mesh (an open or non-manifold surface has no inside); "
+                "repair it first, e.g. close the holes in MeshLab"
+            )
         self.path = str(path)
         self.scale = float(scale)
         self.planes = np.zeros((0, 4))
@@ -285,6 +329,29 @@ def _rows_fix(t, n):
     return A, np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)).copy()
 
 
+def _solve_gram(G, b):
+    """Solve G y = b for a batch of Gram matrices G (N, 4, 4), b (N, 4).
+
+    A numerically singular G (dependent rows, e.g. two wall rows with the same face normal; the
+    cofactor test in ``tangent_spheres`` passes matrices whose Gram determinant rounds to 0) makes
+    the batched solve raise; then each system is solved on its own and those that fail, or whose
+    condition number exceeds 1e14, are reported unsolved -- their candidates are skipped.
+
+    Returns (y (N, 4), solved (N,) bool)."""
+    try:
+        return np.linalg.solve(G, b[:, :, None])[:, :, 0], np.ones(len(G), dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    solved = np.linalg.cond(G) < 1e14
+    y = np.zeros(b.shape)
+    for i in np.nonzero(solved)[0]:
+        try:
+            y[i] = np.linalg.solve(G[i], b[i])
+        except np.linalg.LinAlgError:
+            solved[i] = False
+    return y, solved
+
+
 def tangent_spheres(A: np.ndarray, B: np.ndarray):
     """Spheres satisfying four linear constraints on (x, y, z, t, w) and w = |x|^2 - t^2.
 
@@ -315,8 +382,11 @@ def tangent_spheres(A: np.ndarray, B: np.ndarray):
     AAT = An @ An.transpose(0, 2, 1)
     u0 = np.zeros((N, 5))
     if good.any():
-        y = np.linalg.solve(AAT[good] + 0.0, Bn[good][:, :, None])[:, :, 0]
-        u0[good] = np.einsum("nij,ni->nj", An[good], y)
+        gi = np.nonzero(good)[0]
+        y, solved = _solve_gram(AAT[gi], Bn[gi])
+        good[gi[~solved]] = False
+        gi = gi[solved]
+        u0[gi] = np.einsum("nij,ni->nj", An[gi], y[solved])
     x0, t0, w0 = u0[:, :3], u0[:, 3], u0[:, 4]
     x1, t1, w1 = u1[:, :3], u1[:, 3], u1[:, 4]
     a = (x1 * x1).sum(1) - t1 * t1
@@ -376,9 +446,43 @@ def _cylinder_fixed_t(circ_m, circ_n, circ_h, rho0, samples=72, iters=48):
     return p, ci
 
 
-def _cylinder_variable_t(A3, B3, R, tlo, thi, samples=24, iters=50):
+def _cylinder_over_ball(cb, rho0, r):
+    """Lowest centre above the ball at ``cb`` (3,) that touches it and the cylinder wall (centres at
+    distance ``rho0`` = R - r from the z axis), or none (0, 3) where the wall is too far for that.
+
+    The centres at 2r from ``cb`` on the wall form a curve; its lowest point above the ball lies
+    diametrically across the axis (horizontal distance rho0 + rho_b, largest). Narrow cylinders
+    (D <= 4r) need it: a ball there touches only the ball below and the wall, no third object
+    (D = 2r: a stack on the axis; D = 4r: the bottom layer's second ball, a tangential double root
+    that ``_cylinder_fixed_t`` misses)."""
+    rho_b = math.hypot(cb[0], cb[1])
+    h2 = 4 * r * r - (rho0 + rho_b) ** 2
+    if h2 < 0:
+        return np.zeros((0, 3))
+    phi = math.atan2(cb[1], cb[0]) + math.pi
+    return np.array([[rho0 * math.cos(phi), rho0 * math.sin(phi), cb[2] + math.sqrt(h2)]])
+
+
+def _bisect(same_as_lo, lo, hi, iters):
+    """Vectorised bisection: ``same_as_lo(mid)`` (bool array) tells which half keeps the change.
+
+    Returns the final (lo, hi) arrays."""
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        same = same_as_lo(mid)
+        lo = np.where(same, mid, lo)
+        hi = np.where(same, hi, mid)
+    return lo, hi
+
+
+def _cylinder_variable_t(A3, B3, R, tlo, thi, samples=24, iters=50, ends=False):
     """Spheres tangent to three linear objects (rows A3 (N,3,5), B3) and inside the cylinder wall
     of radius R (rho = R - t), with t in [tlo, thi]: roots of R - t - rho(x(t)) per quadratic branch.
+
+    Sign changes between samples are bisected; with ``ends`` so are those between a sample and the
+    end of the interval where the branch is real (itself found by bisection: the two roots meet
+    there), which holds the first wall-tangent spheres beside a big ball filling a narrow cylinder
+    (used for the meridian families only: elsewhere it changes little and doubles the time).
 
     Returns (centers (P, 3), t (P,))."""
     N = len(A3)
@@ -401,19 +505,23 @@ def _cylinder_variable_t(A3, B3, R, tlo, thi, samples=24, iters=50):
     out_c, out_t = [], []
     for br in range(2):
         fb = f[:, :, br]
-        ci, k = np.nonzero(np.isfinite(fb[:, :-1]) & np.isfinite(fb[:, 1:]) & ((fb[:, :-1] < 0) != (fb[:, 1:] < 0)))
+        fin = np.isfinite(fb)
+        ci, k = np.nonzero(fin[:, :-1] & fin[:, 1:] & ((fb[:, :-1] < 0) != (fb[:, 1:] < 0)))
+        lo, hi = ts[k], ts[k + 1]
+        # a real end between samples: bisect to it, keep it where f changes sign up to the sample
+        ce, ke = np.nonzero(fin[:, :-1] != fin[:, 1:]) if ends else (ci[:0], k[:0])
+        if len(ce):
+            kf = np.where(fin[ce, ke], ke, ke + 1)  # the finite sample
+            tf, tn = _bisect(lambda t: np.isfinite(resid(ce, t)[1][:, br]), ts[kf], ts[np.where(kf == ke, ke + 1, ke)], iters)
+            fe = resid(ce, tf)[1][:, br]
+            ch = np.isfinite(fe) & ((fe < 0) != (fb[ce, kf] < 0))
+            ci = np.concatenate([ci, ce[ch]])
+            lo = np.concatenate([lo, tf[ch]])
+            hi = np.concatenate([hi, ts[kf][ch]])
         if len(ci) == 0:
             continue
-        lo, hi = ts[k].copy(), ts[k + 1].copy()
-        flo = fb[ci, k]
-        for _ in range(iters):
-            mid = 0.5 * (lo + hi)
-            _, fm = resid(ci, mid)
-            fm = fm[:, br]
-            same = (fm < 0) == (flo < 0)
-            lo = np.where(same, mid, lo)
-            flo = np.where(same, fm, flo)
-            hi = np.where(same, hi, mid)
+        flo_neg = resid(ci, lo)[1][:, br] < 0
+        lo, hi = _bisect(lambda t: (resid(ci, t)[1][:, br] < 0) == flo_neg, lo, hi, iters)
         tm = 0.5 * (lo + hi)
         c, fm = resid(ci, tm)
         keep = np.isfinite(fm[:, br])
@@ -440,15 +548,21 @@ class PackResult:
 
 
 class _Progress:
+    """A progress line on stderr, rewritten in place at most once a second (padded with blanks
+    over the rest of the previous, longer line)."""
+
     def __init__(self, quiet, label):
         self.quiet, self.label, self.t0, self.last = quiet, label, time.perf_counter(), time.perf_counter()
+        self.width = 0
 
     def __call__(self, msg, force=False):
         now = time.perf_counter()
         if self.quiet or (not force and now - self.last < 1.0):
             return
         self.last = now
-        print(f"\r[pack {self.label}] {now - self.t0:7.1f} s  {msg}", end="", file=sys.stderr, flush=True)
+        line = f"[pack {self.label}] {now - self.t0:7.1f} s  {msg}"
+        print(f"\r{line:<{self.width}}", end="", file=sys.stderr, flush=True)
+        self.width = max(self.width, len(line))
 
     def done(self):
         if not self.quiet and time.perf_counter() - self.t0 > 1.0:
@@ -515,6 +629,23 @@ def _check_radii(container, radius, rmin, rmax):
     return float(rmin), float(rmax)
 
 
+def _no_ball_message(container, rmin, algorithm):
+    """One line on why no ball was placed: the radius against the container's largest inscribed
+    ball (exact for a box or cylinder; for a mesh the best of a 33^3 grid of points in its
+    bounding box, less the float32 query margin, and the bounding box)."""
+    desc = container.describe()
+    if container.inradius is not None:
+        return (f"no ball of radius {rmin:g} was placed in the {desc['type']} ({algorithm}); its largest "
+                f"inscribed ball has radius {container.inradius:g}")
+    axes = [np.linspace(a, b, 33) for a, b in zip(container.lo, container.hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    best = max(float(container.clearance(grid).max()), 0.0)
+    ext = " x ".join(f"{e:.4g}" for e in container.hi - container.lo)
+    return (f"no ball of radius {rmin:g} fits in the mesh {container.path} (scale {container.scale:g}): its "
+            f"largest inscribed ball has radius about {best:.6g} (bounding box {ext}; balls keep "
+            f"{container.margin:.2g} from the surface for the float32 mesh queries)")
+
+
 # ----------------------------------------------------------------------------------------------
 # equal radii, lowest first (sequential, local exact candidates)
 
@@ -541,7 +672,29 @@ class _CellGrid:
         return out
 
 
-def _pack_lowest(container, r, progress, max_balls):
+def _pack_lowest_best(container, r, progress, max_balls):
+    """Lowest-first, and for a box whose simple cubic lattice alone holds at least as many balls
+    also lowest-first from that lattice (which then fills what room is left); the one with more
+    balls (ties: the plain run). Lowest-first builds hexagonal rows, which lose to the cubic
+    lattice in boxes a small exact multiple of 2r (12 x 12 x 4 with r = 2: 8 against 9); the
+    second run costs nothing where the lattice holds fewer (the 60-cube with r = 3: 1000 < 1169).
+
+    Returns (centres (n, 3), per-chunk counts)."""
+    C, rows = _pack_lowest(container, r, progress, max_balls)
+    if isinstance(container, Box):
+        G = container.cubic_sites(r)
+        if len(G) >= len(C) and len(G) > 1:
+            C2, rows2 = _pack_lowest(container, r, progress, max_balls, seed=G)
+            if len(C2) > len(C):
+                return C2, rows2
+    return C, rows
+
+
+def _pack_lowest(container, r, progress, max_balls, seed=None):
+    """Equal radii r, lowest first (see the module docstring). ``seed``: balls (k, 3) placed
+    first instead of the container's lowest ball (candidates are generated around each).
+
+    Returns (centres (n, 3), per-chunk counts)."""
     size = container.size
     tol = _TOL * size
     C = np.zeros((1024, 3))
@@ -642,6 +795,7 @@ def _pack_lowest(container, r, progress, max_balls):
             if ms:
                 pc, _ = _cylinder_fixed_t(np.array(ms), np.array(ns), np.array(hs), rho0)
                 pts.append(pc)
+            pts.append(_cylinder_over_ball(cb, rho0, r))
         if not pts:
             return
         P = np.concatenate(pts)
@@ -657,11 +811,14 @@ def _pack_lowest(container, r, progress, max_balls):
         for p in P:
             heapq.heappush(heap, (key(p), next(counter), p))
 
-    first = container.first_lowest(r)
-    if container.clearance(first[None])[0] < r - tol:
+    start = container.first_lowest(r)[None] if seed is None else seed[:max_balls]
+    if (container.clearance(start) < r - tol).any():
         return np.zeros((0, 3)), it_rows
-    gen(add_ball(first))
-    cur["accepted"] += 1
+    for p in start:
+        add_ball(p)
+    for b in range(n):
+        gen(b)
+    cur["accepted"] += n
     chunk = 100
     while heap and n < max_balls:
         _, _, p = heapq.heappop(heap)
@@ -778,36 +935,117 @@ def _wall_candidates_linear(container, d, new_mask, rmin):
         ok &= t >= rmin * (1 - 1e-9)
         out.append(c[ok])
     if container.cyl_radius is not None:
-        R = container.cyl_radius
-        tri = []
-        if len(E):
-            tri.append([_rows_ball(C[E[:, k]], Rr[E[:, k]]) for k in range(3)])
-        for p in range(len(planes)):
-            if len(F):
-                k = len(F)
-                tri.append([_rows_ball(C[F[:, 0]], Rr[F[:, 0]]), _rows_ball(C[F[:, 1]], Rr[F[:, 1]]), _rows_plane(np.repeat(planes[p][None], k, 0))])
-        if len(S) and len(planes) == 2:
-            k = len(S)
-            tri.append([_rows_ball(C[S], Rr[S])] + [_rows_plane(np.repeat(planes[p][None], k, 0)) for p in range(2)])
-        if len(S):
-            # ball + plane + cylinder wall is a one-parameter family (three objects); the fourth
-            # constraint is a meridian half-plane through the axis, at the ball's own azimuth and
-            # n_az - 1 more. Without it a lone ball (the first, inscribed one) has no candidate at
-            # all: no Voronoi edge or face exists yet.
-            k = len(S)
-            n_az = 4
-            phi0 = np.arctan2(C[S, 1], C[S, 0])
-            for p in range(len(planes)):
-                for j in range(n_az):
-                    ph = phi0 + j * np.pi / n_az  # both half-planes: the root finder sees rho only
-                    Az = np.zeros((k, 5))
-                    Az[:, 0], Az[:, 1] = -np.sin(ph), np.cos(ph)
-                    tri.append([_rows_ball(C[S], Rr[S]), _rows_plane(np.repeat(planes[p][None], k, 0)), (Az, np.zeros(k))])
-        for g in tri:
-            A3, B3 = _stack_rows(g)
-            cc, _ = _cylinder_variable_t(A3, B3, R, rmin * (1 - 1e-9), container.inradius)
-            out.append(cc)
+        groups = _cylinder_axis_groups(C, Rr, F, S, planes)
+        for g in groups:
+            c, t, ok = tangent_spheres(*_stack_rows(g))
+            ok &= t >= rmin * (1 - 1e-9)  # larger than R: capped by the fit
+            out.append(c[ok])
+        out += _cylinder_wall_candidates(container, C, Rr, E, F, S, rmin)
     return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def _plane_rows(pl, k):
+    """Rows of plane ``pl`` (4,) repeated k times."""
+    return _rows_plane(np.repeat(pl[None], k, 0))
+
+
+def _cylinder_axis_groups(C, Rr, F, S, planes):
+    """Row groups (N, 4, 5) of spheres centred on the cylinder axis (rows x = 0, y = 0) touching
+    the two balls of a face, or a ball and a plane: in a cylinder not wider than the room between
+    two objects the largest ball there sits on the axis (the wall touches it all round, t = R, a
+    degenerate tangency that the wall root finder cannot see)."""
+    def axis(k):
+        A = np.zeros((2 * k, 5))
+        A[:k, 0] = 1.0
+        A[k:, 1] = 1.0
+        return A[:k], np.zeros(k), A[k:], np.zeros(k)
+
+    groups = []
+    if len(F):
+        ax, bx, ay, by = axis(len(F))
+        groups.append([_rows_ball(C[F[:, 0]], Rr[F[:, 0]]), _rows_ball(C[F[:, 1]], Rr[F[:, 1]]), (ax, bx), (ay, by)])
+    for p in range(len(planes)):
+        if len(S):
+            ax, bx, ay, by = axis(len(S))
+            groups.append([_rows_ball(C[S], Rr[S]), _plane_rows(planes[p], len(S)), (ax, bx), (ay, by)])
+    return groups
+
+
+def _meridian_rows(c, dphi):
+    """Rows (k, 5), (k,) of the planes through the z axis at the azimuths of centres ``c`` (k, 3)
+    plus ``dphi`` (both half-planes: the wall root finder sees only rho)."""
+    ph = np.arctan2(c[:, 1], c[:, 0]) + dphi
+    A = np.zeros((len(c), 5))
+    A[:, 0], A[:, 1] = -np.sin(ph), np.cos(ph)
+    return A, np.zeros(len(c))
+
+
+def _cylinder_wall_candidates(container, C, Rr, E, F, S, rmin, n_az=4):
+    """Spheres inside and tangent to the cylinder wall (rho = R - t) and three objects: 3 balls
+    (edges ``E``), 2 balls + a plane (faces ``F``), a ball (``S``) + a plane + a meridian half-plane
+    (a one-parameter family otherwise: without it a lone ball -- the first, inscribed one -- has no
+    candidate; near the axis, within R/4, the ends of the real t interval are searched too), 2 balls
+    near the axis + a meridian (a stack on the axis of a narrow cylinder: the
+    gaps beside it are rings, with no third ball to fix a point), and a ball + floor + top when those fix t = H/2 (a circle of the ball at
+    distance r_b + H/2 in the mid-plane, cut by the ring rho = R - H/2).
+
+    Returns a list of centre arrays (k, 3)."""
+    R, planes = container.cyl_radius, container.planes
+    tri = []
+    Fa = F[(np.hypot(C[F, 0], C[F, 1]) < R / 4).all(axis=1)] if len(F) else F
+    if len(E):
+        tri.append(([_rows_ball(C[E[:, k]], Rr[E[:, k]]) for k in range(3)], False))
+    for p in range(len(planes)):
+        if len(F):
+            tri.append(([_rows_ball(C[F[:, 0]], Rr[F[:, 0]]), _rows_ball(C[F[:, 1]], Rr[F[:, 1]]), _plane_rows(planes[p], len(F))], False))
+    near = np.hypot(C[S, 0], C[S, 1]) < R / 4
+    for j in range(n_az):
+        for Sx, ends in ((S[near], True), (S[~near], False)):
+            if len(Sx):
+                mer = _meridian_rows(C[Sx], j * np.pi / n_az)
+                for p in range(len(planes)):
+                    tri.append(([_rows_ball(C[Sx], Rr[Sx]), _plane_rows(planes[p], len(Sx)), mer], ends))
+        if len(Fa):
+            tri.append(([_rows_ball(C[Fa[:, 0]], Rr[Fa[:, 0]]), _rows_ball(C[Fa[:, 1]], Rr[Fa[:, 1]]), _meridian_rows(C[Fa[:, 0]], j * np.pi / n_az)], True))
+    out = []
+    for g, ends in tri:  # ends: the meridian families near the axis (see _cylinder_variable_t)
+        A3, B3 = _stack_rows(g)
+        cc, _ = _cylinder_variable_t(A3, B3, R, rmin * (1 - 1e-9), container.inradius, ends=ends)
+        out.append(cc)
+    th = container.height / 2
+    if len(S) and rmin * (1 - 1e-9) <= th < R * (1 - 1e-9):  # a ring, not the axis point (H = D)
+        h2 = (Rr[S] + th) ** 2 - (C[S, 2] - th) ** 2
+        s = S[h2 > 0]
+        if len(s):
+            m = np.column_stack([C[s, 0], C[s, 1], np.full(len(s), th)])
+            n = np.tile([0.0, 0.0, 1.0], (len(s), 1))
+            pc, _ = _cylinder_fixed_t(m, n, np.sqrt(h2[h2 > 0]), R - th)
+            out.append(pc)
+    return out
+
+
+def _container_spheres(container, n_az=8):
+    """Centres (k, 3) of the largest spheres that touch only the walls: for a box those tangent to
+    four of its planes (in a slab thinner than the rest, the corners at half the thickness); for a
+    cylinder the axis points touching the wall all round and the floor or the top (D <= H), and
+    ``n_az`` points of the ring at mid-height touching floor, top and wall (H <= D).
+
+    Dense with different radii starts from one inscribed ball; where that ball touches two opposite
+    walls, no sphere tangent to it and three other objects exists, and these seed the packing."""
+    if container.cyl_radius is None:
+        combos = np.array(list(itertools.combinations(range(len(container.planes)), 4)))
+        A, B = _rows_plane(container.planes[combos.reshape(-1)])
+        c, t, ok = tangent_spheres(A.reshape(-1, 4, 5), B.reshape(-1, 4))
+        return c[ok]
+    R, H = container.cyl_radius, container.height
+    out = []
+    if 2 * R <= H:
+        out.append([[0.0, 0.0, R], [0.0, 0.0, H - R]])
+    if H <= 2 * R:
+        a = np.arange(n_az) * (2 * np.pi / n_az)
+        rho = R - H / 2
+        out.append(np.column_stack([rho * np.cos(a), rho * np.sin(a), np.full(n_az, H / 2)]))
+    return np.concatenate([np.asarray(o, dtype=np.float64) for o in out])
 
 
 def _generator_rows(G, gens_c, gens_r, m, scaffold_nin):
@@ -985,6 +1223,8 @@ def _pack_batched(
                     cur["found"] += len(pts)
         if algorithm == "dense" and not is_mesh:
             w = _wall_candidates_linear(container, d, new_mask, rmin)
+            if not rows:
+                w = np.concatenate([w, _container_spheres(container)])
             cand.append(w)
             cur["found"] += len(w)
         if algorithm == "dense" and is_mesh:
@@ -997,6 +1237,10 @@ def _pack_batched(
         if len(Pn) == 0 and len(pool) == 0:
             break
         Pn = np.unique(np.round(Pn, 12), axis=0) if len(Pn) < 2_000_000 else Pn
+        if equal and not is_mesh and algorithm != "dense":
+            # a vertex or edge point off the slab's mid-plane never fits a ball in a slab exactly 2r
+            # thick: move each candidate the least to where a ball of radius r fits the walls
+            Pn = container.clip_centres(Pn, rmin)
         index = _BallIndex(balls_c, balls_r)
         # the wall does not move: a candidate's clearance is queried once, when it is found
         if is_mesh:
@@ -1019,7 +1263,9 @@ def _pack_batched(
         keep = rho >= rmin * (1 - 1e-12) - tol
         if equal:
             keep = rho >= rmin - tol
-        P, rho = P[keep], rho[keep]
+        # the fit keeps tol in hand, so a ball that fits rmin only to round-off comes out a few
+        # 1e-10 below it: radii are raised to rmin exactly (an overlap of at most 1e-12 rmin)
+        P, rho = P[keep], np.maximum(rho[keep], rmin)
         pool, pool_clr = P, clr[keep]  # candidates stay candidates until something takes their room
         tp = _lap(phase, "fit", tp)
         cur["tested"] = len(P)
@@ -1147,7 +1393,7 @@ def pack(
         radius: equal radii [length]; or ``rmin`` and ``rmax`` (default unbounded) for different radii.
         algorithm: ``"V"``, ``"VE"`` or ``"dense"`` (see the module docstring).
         seed: random seed (mesh scaffolding); the box and cylinder packings are deterministic.
-        max_balls: stop after this many balls.
+        max_balls: stop after this many balls (at least 1).
         batch_ratio: in batched iterations, accept candidates with radius >= ratio * the largest.
         scaffold_points: number of surface generators for a mesh (1500: the bunny at diagonal 100
             with rmin 0.9 covers 0.786 with 1500, 0.785 with 3000 or 800; time ~ proportional).
@@ -1161,10 +1407,14 @@ def pack(
         histogram and per-iteration counts (found, outside, tested, accepted; thesis Fig. 7.2).
 
     Raises:
-        ValueError: for bad radii, an unknown algorithm or a container smaller than a ball.
+        ValueError: for bad radii, an unknown algorithm, max_balls < 1, a container smaller than a
+            ball, or a run that placed no ball (the message names the radius and the largest
+            inscribed ball).
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    if isinstance(max_balls, bool) or not isinstance(max_balls, (int, np.integer)) or max_balls < 1:
+        raise ValueError(f"max_balls must be a whole number >= 1, got {max_balls!r}")
     if not isinstance(container, (Box, Cylinder, MeshContainer)):
         raise ValueError(f"container must be a Box, Cylinder or MeshContainer, got {type(container).__name__}")
     rmin, rmax = _check_radii(container, radius, rmin, rmax)
@@ -1173,7 +1423,7 @@ def pack(
     progress = _Progress(quiet, algorithm)
     mode = "sequential"
     if algorithm == "dense" and rmin == rmax and not isinstance(container, MeshContainer):
-        C, rows = _pack_lowest(container, rmin, progress, max_balls)
+        C, rows = _pack_lowest_best(container, rmin, progress, max_balls)
         Rr = np.full(len(C), rmin)
         scaffold = np.zeros((0, 3))
         phase = {}
@@ -1183,6 +1433,8 @@ def pack(
             mesh_push,
         )
     progress.done()
+    if len(Rr) == 0:
+        raise ValueError(_no_ball_message(container, rmin, algorithm))
     secs = time.perf_counter() - t0
     vol = float((4.0 / 3.0) * np.pi * (Rr**3).sum())
     if len(Rr):
