@@ -369,6 +369,31 @@ def separate_gauss_seidel(
     result[3] = conv
 
 
+@wp.func
+def touches_wall(x: wp.vec3d, r: float, b: Boundaries, margin: float) -> int:
+    """1 if a wall of ``b`` is within ``margin`` [m] of the surface of the ball at ``x``."""
+    x32 = wp.vec3(x)
+    xn, vn = collide_particle(x32, wp.vec3(0.0), x32, r + margin, b)
+    if xn == x32:
+        return 0
+    return 1
+
+
+@wp.func
+def wall_contact_velocity(x: wp.vec3d, v: wp.vec3d, r: float, b: Boundaries, margin: float):
+    """(``v`` after the walls within ``margin`` of the ball at ``x``, 1 if they changed it else 0).
+
+    The walls' restitution, friction and resting threshold (:func:`kernels.collide.reflect_velocity`);
+    the position is not changed.
+    """
+    x32 = wp.vec3(x)
+    v32 = wp.vec3(v)
+    xn, vn = collide_particle(x32, v32, x32, r + margin, b)
+    if vn == v32:
+        return v, 0
+    return wp.vec3d(vn), 1
+
+
 @wp.kernel
 def contact_impulses_gauss_seidel(
     pairs: wp.array(dtype=wp.vec2i),
@@ -376,20 +401,44 @@ def contact_impulses_gauss_seidel(
     inv_mass: wp.array(dtype=wp.float64),
     restitution: wp.float64,
     friction: wp.float64,
+    rest_speed: wp.array(dtype=wp.float64),
     passes: int,
+    b: Boundaries,
+    use_walls: int,
+    r32: wp.array(dtype=float),
+    margin: float,
+    on_wall: wp.array(dtype=int),
     v: wp.array(dtype=wp.vec3d),
 ):
-    """Step 4c, launched with ``dim=1``: sequential impulses over the contact ``pairs``.
+    """Step 4c, launched with ``dim=1``: sequential impulses over the contact ``pairs`` and the walls.
 
     Each approaching pair (relative normal velocity ``v_n < 0``) gets equal and opposite impulses
     that set ``v_n`` to ``-e v_n`` and reduce the tangential slip by at most ``mu`` times the normal
     impulse, never reversing it (Coulomb): momentum is conserved and no contact adds energy.
-    Up to ``passes`` sweeps, until none approaches.
+    A resting contact, ``|v_n|`` below the larger ``rest_speed`` (n) of its balls (the speed the
+    step's forces gave them), gets ``e = 0``: it only stops the approach.
+    With ``use_walls`` each sweep first reflects the velocity of every ball within ``margin`` of a
+    wall (``on_wall``, scratch (n), found once) off that wall, so a pile standing on the floor is
+    stopped by it at the velocity level too (else its balls keep the speed gravity gave them while
+    the separation lifts them back: energy from nothing). Up to ``passes`` sweeps, until none approaches.
     """
     f = pairs.shape[0]
+    n = v.shape[0]
     zero = wp.float64(0.0)
+    if use_walls != 0:
+        for a in range(n):
+            on_wall[a] = touches_wall(x[a], r32[a], b, margin)
     for _pass in range(passes):
         napp = int(0)  # noqa: UP018 (a dynamic Warp variable)
+        if use_walls != 0:
+            for a in range(n):
+                if on_wall[a] != 0:
+                    ba = b
+                    ba.rest_speed = float(rest_speed[a])
+                    va, hit = wall_contact_velocity(x[a], v[a], r32[a], ba, margin)
+                    if hit != 0:
+                        napp += 1
+                        v[a] = va
         for k in range(f):
             i = pairs[k][0]
             j = pairs[k][1]
@@ -399,7 +448,10 @@ def contact_impulses_gauss_seidel(
             if vn < zero:
                 napp += 1
                 ws = inv_mass[i] + inv_mass[j]
-                jn = -(wp.float64(1.0) + restitution) * vn / ws
+                e = restitution
+                if -vn < wp.max(rest_speed[i], rest_speed[j]):
+                    e = zero  # resting contact: no bounce
+                jn = -(wp.float64(1.0) + e) * vn / ws
                 vt = vr - nrm * vn
                 vtl = wp.length(vt)
                 imp = nrm * jn

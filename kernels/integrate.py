@@ -33,6 +33,12 @@ def clamp_length(a: wp.vec3, limit: float) -> wp.vec3:
 
 
 @wp.func
+def total_acceleration(a_sph: wp.vec3, gravity: wp.vec3, accel_limit: float) -> wp.vec3:
+    """``limit(a_sph, accel_limit) + g`` [m/s^2]."""
+    return clamp_length(a_sph, accel_limit) + gravity
+
+
+@wp.func
 def integrate_particle(
     x: wp.vec3,
     v: wp.vec3,
@@ -43,7 +49,7 @@ def integrate_particle(
     speed_limit: float,
 ):
     """One semi-implicit Euler step of a single ball; returns ``(x', v')``."""
-    a = clamp_length(a_sph, accel_limit) + gravity
+    a = total_acceleration(a_sph, gravity, accel_limit)
     v1 = clamp_length(v + a * dt, speed_limit)
     return x + v1 * dt, v1
 
@@ -81,16 +87,21 @@ def integrate_and_collide(
     accel_limit: float,
     speed_limit: float,
     b: Boundaries,
+    resting_factor: float,
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
 ):
     """:func:`integrate_particles` followed by all boundaries of ``b`` (swept from ``x``), one launch.
 
+    A ball approaching a wall slower than ``resting_factor |a| dt`` (``a``: its total acceleration
+    of the step, SPH plus gravity: the speed a resting ball gains) gets restitution 0 there.
     ``x_out``/``v_out`` may alias ``x``/``v``.
     """
     i = wp.tid()
     x0 = x[i]
     xn, vn = integrate_particle(x0, v[i], accel[i], gravity, dt, accel_limit, speed_limit)
-    xc, vc = collide_particle(xn, vn, x0, radius[i], b)
+    bi = b
+    bi.rest_speed = resting_factor * wp.length(total_acceleration(accel[i], gravity, accel_limit)) * dt
+    xc, vc = collide_particle(xn, vn, x0, radius[i], bi)
     x_out[i] = xc
     v_out[i] = vc

@@ -331,3 +331,34 @@ def test_pour_onto_bunny():
     assert ((x >= lo + r[:, None] - tol) & (x <= hi - r[:, None] + tol)).all()
     # some balls must actually have touched the bunny (the test is not vacuous)
     assert (dist < r + 0.002).sum() >= 10
+
+
+def test_ball_in_the_wedge_of_mesh_and_floor_touches_neither():
+    """Balls on the floor moving under the bunny's overhangs. The floor (applied after the mesh)
+    pushed them back into the mesh (bunny scene, 1:10 radii: 0.26 mm deep); now the mesh push-out
+    slides along the floor, and a ball with no room (a slot narrower than it) stops where it was clear."""
+    from vdswarp.scenes._shapes import mesh_distance, winding_number
+
+    mesh0 = load_mesh(_mesh_file("bunny.obj"), up_axis="y", scale=0.1)
+    mesh0 = load_mesh(mesh0, translate=(0.0, 0.0, -mesh0.bounds[0][2]))
+    rng = np.random.default_rng(2)
+    n = 1500
+    r = rng.uniform(0.0005, 0.003, n)
+    lo, hi = mesh0.bounds
+    x0 = np.column_stack([rng.uniform(lo[0], hi[0], n), rng.uniform(lo[1], hi[1], n), r])
+    d = mesh_distance(x0, mesh0.vertices, mesh0.faces, 0.01)
+    w = winding_number(x0, mesh0.vertices, mesh0.faces)
+    keep = (w < 0.5) & (d > r) & (d < r + 0.002)  # clear of the bunny, within 2 mm of it
+    x0, r = x0[keep], r[keep]
+    assert len(r) > 100
+    step = mesh0.centroid[:2] - x0[:, :2]
+    x1 = x0.copy()
+    x1[:, :2] += 0.003 * step / np.linalg.norm(step, axis=1)[:, None]  # 3 mm towards the bunny
+    x1[:, 2] -= 0.0005  # and into the floor
+    model = SPHModel(WATER, box=((-0.13, -0.13, 0.0), (0.13, 0.13, 0.3)), mesh=mesh0, device=DEVICE)
+    s = model.state(x1, radii=r)
+    apply_boundaries(model, s, prev_positions=x0)
+    xs = s.positions.numpy().astype(np.float64)
+    bad, dist, _ = _check_against_mesh(xs, r, mesh0, tol=1e-6)
+    assert not bad.any(), f"{bad.sum()} of {len(r)} balls in the bunny, min clearance {np.min(dist - r)}"
+    assert (xs[:, 2] >= r - 1e-6).all()

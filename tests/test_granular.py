@@ -151,3 +151,57 @@ def test_certificate_matches_brute_force():
 def test_bad_params_raise(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         GranularParams(**kw)
+
+
+def _scene(name, balls):
+    import argparse
+    import importlib
+
+    from vdswarp.scenes._common import add_common_arguments
+
+    mod = importlib.import_module(f"vdswarp.scenes.{name}")
+    p = argparse.ArgumentParser()
+    mod.add_arguments(p)
+    add_common_arguments(p)
+    sc = mod.build(p.parse_args(["--balls", str(balls)]))
+    return sc, GranularSolver(sc.model, sc.granular)
+
+
+def _frames(sc, solver, k):
+    for _ in range(k * sc.steps_per_frame):
+        solver.step(sc.state, sc.dt)
+
+
+def test_settled_pile_gains_no_energy_and_rests():
+    """A settled 1:10 cube pile: kinetic + gravitational energy never grows over 30 more frames.
+
+    Before the resting-contact threshold and the walls in the velocity solve, the pile's centre of
+    mass kept rising (the separation lifted balls that kept the speed gravity and SPH gave them)."""
+    from vdswarp.scenes._common import energy
+
+    sc, solver = _scene("cube", 150)
+    g = sc.model.params.gravity
+    mass = float(sc.state.masses.numpy().sum())
+    _frames(sc, solver, 40)
+    e0 = energy(sc.state, g) / mass
+    es = []
+    for _ in range(30):
+        _frames(sc, solver, 1)
+        es.append(energy(sc.state, g) / mass)
+    assert es[-1] <= e0  # J/kg
+    assert max(es) <= e0 + 1e-4  # at most a 10 um rise of the centre of mass on the way
+    speed = np.linalg.norm(sc.state.velocities.numpy(), axis=1)
+    assert np.median(speed) < 1e-3 and np.quantile(speed, 0.9) < 0.05
+
+
+def test_balls_resting_on_the_floor_keep_no_bounce_velocity():
+    """Plane scene: a ball at rest on the ground exported +9.4 mm/s up every frame (the restitution
+    bounce of the speed one step of gravity gave it); below the resting threshold e = 0."""
+    sc, solver = _scene("plane", 60)
+    _frames(sc, solver, 30)
+    x = sc.state.positions.numpy()
+    v = sc.state.velocities.numpy()
+    r = sc.state.radii.numpy()
+    floor = x[:, 2] <= r + 1e-6
+    assert floor.sum() > 30
+    assert np.abs(v[floor]).max() < 1e-3

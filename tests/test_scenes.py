@@ -92,3 +92,88 @@ def test_script_runs(tmp_path):
     )
     assert rc.returncode == 0, rc.stderr
     assert out.is_file() and out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("name", ["bunny", "cup"])
+def test_mesh_scene_inside_tests_the_distance(name, tmp_path):
+    """A ball whose centre is outside the mesh but whose surface is in it counts as a violation."""
+    import importlib
+
+    mod = importlib.import_module(f"vdswarp.scenes.{name}")
+    sc = mod.build(_args(mod, tmp_path, name))
+    mesh = sc.model.mesh
+    k = np.argsort(mesh.area_faces)[-20:]  # large faces: their centre is far from other faces
+    c = np.asarray(mesh.triangles_center)[k]
+    n = np.asarray(mesh.face_normals)[k]
+    r = np.full(len(k), 0.001)
+    assert not sc.inside(c + n * (0.5 * r)[:, None], r).any()
+    x = c + n * (1.001 * r)[:, None]
+    ok = (x > sc.model.box[0] + r[:, None]).all(axis=1) & (x < sc.model.box[1] - r[:, None]).all(axis=1)
+    assert sc.inside(x, r)[ok].all() and ok.sum() > 5
+
+
+@pytest.mark.parametrize("balls", [250, 1000])
+def test_cube_places_every_ball(balls, tmp_path):
+    """--balls 250 gave 246 and --balls 1000 565, silently: the block now grows with the count."""
+    import importlib
+
+    mod = importlib.import_module("vdswarp.scenes.cube")
+    args = _args(mod, tmp_path, "cube")
+    args.balls = balls
+    sc = mod.build(args)
+    x = sc.state.positions.numpy()
+    r = sc.state.radii.numpy()
+    assert sc.state.count == balls
+    assert sc.inside(x.astype(np.float64), r.astype(np.float64)).all()
+
+
+def _run_script(name, *argv, timeout=120):
+    return subprocess.run(
+        [sys.executable, str(REPO / "scenes" / f"{name}.py"), *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--seed", "-1"), ("--num-frames", "0"), ("--balls", "x"), ("--ratio", "0.5")]
+)
+def test_script_argument_errors_are_one_line_naming_the_flag(flag, value):
+    rc = _run_script("plane", flag, value)
+    assert rc.returncode == 2
+    lines = rc.stderr.strip().splitlines()
+    assert len(lines) == 1 and flag in lines[0] and "Traceback" not in rc.stderr, rc.stderr
+
+
+def test_script_interrupt_is_one_line_and_130(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "p.usd"
+    cmd = [sys.executable, str(REPO / "scenes" / "plane.py"), "--num-frames", "100000", "--output", str(out)]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    t = time.time()
+    line = proc.stderr.readline()  # "plane: N balls, ..." once the run starts
+    assert line.startswith("plane:"), line
+    time.sleep(max(0.0, 1.0 - (time.time() - t)))
+    proc.send_signal(signal.SIGINT)
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == 130
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "plane: interrupted", err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("name", "prims"), [("plane", {"ground"}), ("cup", {"cup", "box"}), ("bunny", {"bunny", "box"})]
+)
+def test_every_container_is_in_the_usd(name, prims, tmp_path):
+    import importlib
+
+    from pxr import Usd, UsdGeom
+
+    mod = importlib.import_module(f"vdswarp.scenes.{name}")
+    run_scene(mod.build, _args(mod, tmp_path, name, frames=1), name)
+    stage = Usd.Stage.Open(str(tmp_path / f"{name}.usd"))
+    meshes = {p.GetName() for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
+    assert prims <= meshes, meshes

@@ -30,7 +30,23 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    c. *velocities* (``contact_impulses_gauss_seidel``): for every pair that was in contact the
       relative velocity is reflected about the contact normal with restitution ``e`` and Coulomb
       friction ``mu`` (sequential equal and opposite impulses: momentum is conserved, energy never
-      gained by a single contact), a few sweeps until no contact approaches.
+      gained by a single contact), a few sweeps until no contact approaches. Each sweep first
+      reflects the balls touching a wall (within ``gap``) off it, so the floor stops a pile at
+      the velocity level too.
+
+   *Resting contacts and energy* (a decision, after piles in the cube and cylinder scenes kept
+   rising and resting balls exported 0.2 m/s): a contact approaching slower than
+   ``resting_factor |a| dt`` (``a`` the ball's acceleration in the step, SPH plus gravity, default
+   factor 2; a pair takes the larger of its balls) is *resting* and gets restitution 0, with the
+   walls as with the balls (``kernels/collide.py``, ``resting_restitution``): bouncing the speed one
+   step of forcing gave a ball at rest left it an upward velocity it never moved with. And the
+   walls are in the velocity solve: without them the floor only stopped the bottom layer, the
+   balls above kept their downward speed while 4a-4b lifted them back to contact, so each step put
+   potential energy back that the kinetic energy had not paid for (a pile that never rests). The
+   position pushes of 4a-4b themselves change no velocity. What is left: SPH pressure inside a
+   dense pile (density above ``rest_density``) still gives resting balls velocities of about
+   ``|a_sph| dt`` that the contact solve only removes along contact normals, so exported speeds in
+   deep 1:10 piles stay above their frame-to-frame motion (cube: rms 0.016 vs 0.0025 m/s).
 5. ``walls``: the model's walls and meshes re-applied on the device (swept from the step's start
    positions); then a certificate on a ``wp.HashGrid`` (``kernels/granular.py``, depths in float64)
    lists every pair still overlapping by more than ``tolerance * r_min``; if there are any, pairs
@@ -114,6 +130,8 @@ class GranularParams:
         contacts: where contact candidates come from: ``"diagram"`` (the Voronoi diagram, the
             thesis's method) or ``"grid"`` (a Warp hash grid of pairs within reach of each other, a
             cross-check and a fallback).
+        resting_factor: resting-contact threshold in units of ``|g| dt``: ball-ball contacts
+            approaching slower than ``resting_factor |g| dt`` get restitution 0 (module docstring).
     """
 
     restitution: float = 0.3
@@ -128,12 +146,15 @@ class GranularParams:
     contacts: Literal["diagram", "grid"] = "diagram"
     gap: float = 1e-4
     relaxation: float = 1.0
+    resting_factor: float = 2.0
 
     def __post_init__(self):
         if self.contacts not in ("diagram", "grid"):
             raise ValueError(f"GranularParams.contacts must be 'diagram' or 'grid', got {self.contacts!r}")
         if not 0.0 <= self.restitution <= 1.0:
             raise ValueError(f"GranularParams.restitution must be in [0, 1], got {self.restitution!r}")
+        if not self.resting_factor >= 0.0:
+            raise ValueError(f"GranularParams.resting_factor must be >= 0, got {self.resting_factor!r}")
         if not self.friction >= 0.0:
             raise ValueError(f"GranularParams.friction must be >= 0, got {self.friction!r}")
         for name in ("sph_substeps", "max_iterations", "max_outer", "velocity_passes"):
@@ -355,7 +376,7 @@ def host_boundaries(model: SPHModel):
     b = Boundaries()
     for name in (
         "num_planes", "box_enabled", "box_lo", "box_hi", "cyl_enabled", "cyl_center", "cyl_radius",
-        "cyl_z0", "cyl_z1", "cyl_closed_top", "mesh_mode", "restitution", "friction",
+        "cyl_z0", "cyl_z1", "cyl_closed_top", "mesh_mode", "restitution", "friction", "rest_speed",
     ):  # fmt: skip
         setattr(b, name, getattr(src, name))
     b.planes = src.planes.to(_HOST)
@@ -477,16 +498,39 @@ def _separate(
     return wx.numpy(), touched.numpy().astype(bool), it, bool(conv)
 
 
-def _contact_impulses(x, v, r, im, pairs, e, mu, passes):
-    """Step 4c: sequential impulses reflecting approaching relative velocities about the contact normals."""
+def _contact_impulses(
+    x, v, im, pairs, params: GranularParams, rest_speed: float = 0.0, walls=None, margin=0.0
+):
+    """Step 4c: sequential impulses reflecting approaching relative velocities about the contact normals.
+
+    Contacts approaching slower than ``rest_speed`` [m/s] (a number, or per ball (n,): a pair takes
+    the larger) are resting: restitution 0. With ``walls``
+    (:class:`HostWalls`) balls within ``margin`` [m] of a wall are reflected off it in every sweep.
+    """
     v = np.array(v, dtype=np.float64)
     if len(pairs) == 0:
         return v
+    n = len(v)
+    if walls is None:
+        walls = HostWalls(None, np.zeros((n, 3)), np.ones(n))
     wv = _wp_vec3d(v)
     wp.launch(
         _kg.contact_impulses_gauss_seidel,
         dim=1,
-        inputs=[_wp_pairs(pairs), _wp_vec3d(x), _wp_f64(im), float(e), float(mu), int(passes)],
+        inputs=[
+            _wp_pairs(pairs),
+            _wp_vec3d(x),
+            _wp_f64(im),
+            float(params.restitution),
+            float(params.friction),
+            _wp_f64(np.broadcast_to(np.asarray(rest_speed, dtype=np.float64), (n,))),
+            int(params.velocity_passes),
+            walls.b,
+            int(walls.enabled),
+            walls.r32,
+            float(margin),
+            wp.empty(n, dtype=int, device=_HOST),
+        ],
         outputs=[wv],
         device=_HOST,
     )
@@ -513,6 +557,7 @@ def resolve_overlaps(
     gap: float | None = None,
     walls: HostWalls | None = None,
     up=(0.0, 0.0, 1.0),
+    rest_speed: float = 0.0,
 ):
     """Steps 4a-4c for one step on the CPU (Warp kernels, float64 positions).
 
@@ -527,6 +572,8 @@ def resolve_overlaps(
             8 float32 ulps of the coordinates, so float32 positions keep the overlap below tolerance).
         walls: optional :class:`HostWalls`: positions are kept inside the container while separating.
         up: the direction the pile grows in (against gravity); the separation sweeps bottom-up.
+        rest_speed: contacts approaching slower than this [m/s] get restitution 0 (resting); a
+            number or per ball (n,) (a pair takes the larger).
 
     Returns:
         (x (n, 3), v (n, 3), info dict with ``contacts``, ``iterations``, ``converged``,
@@ -554,12 +601,12 @@ def resolve_overlaps(
     v = _contact_impulses(
         x,
         np.asarray(v1, dtype=np.float64),
-        r,
         im,
         pairs[order][touched_o | act_a[order]],
-        params.restitution,
-        params.friction,
-        params.velocity_passes,
+        params,
+        rest_speed,
+        walls,
+        gap,
     )
     return (
         x,
@@ -659,6 +706,16 @@ class GranularSolver:
             self._host_b = host_boundaries(self.model)
         return HostWalls(self._host_b[0], p, r)
 
+    def _resting_speeds(self, g, dt: float) -> np.ndarray:
+        """Per ball, ``resting_factor |a| dt`` [m/s] (n,): the speed the step's acceleration ``a``
+        (the last SPH substep's, limited, plus gravity) gives a ball; slower contacts are resting."""
+        a = self.sph.accelerations.numpy().astype(np.float64)
+        lim = float(self.model.params.accel_limit)
+        if lim > 0.0:
+            la = np.linalg.norm(a, axis=1)
+            a = a * np.minimum(1.0, lim / np.maximum(la, 1e-300))[:, None]
+        return self.params.resting_factor * np.linalg.norm(a + g, axis=1) * float(dt)
+
     # -- the step --------------------------------------------------------------------------------
     def step(self, state: SPHState, dt: float) -> dict:
         """Advance ``state`` in place by ``dt`` [s] (see the module docstring for the phases).
@@ -703,9 +760,12 @@ class GranularSolver:
         im = 1.0 / m
         g = np.asarray(self.model.params.gravity, dtype=np.float64)
         up = -g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, 1.0])
+        rest_speed = self._resting_speeds(g, dt)
         with T("resolve"):
             walls = self._walls(p, r)
-            x, v, info = resolve_overlaps(p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls, up=up)
+            x, v, info = resolve_overlaps(
+                p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls, up=up, rest_speed=rest_speed
+            )
         missed = 0
         created = 0
         reverted = 0
@@ -750,9 +810,7 @@ class GranularSolver:
                     )
                     iters += it
                     contacts += int(touched.sum())
-                    v = _contact_impulses(
-                        x, v, r, im, pairs[order][touched], gp.restitution, gp.friction, gp.velocity_passes
-                    )
+                    v = _contact_impulses(x, v, im, pairs[order][touched], gp, rest_speed, walls, gap)
                 else:
                     x, k = _revert(x, p, r, cert, pairs, tol)
                     reverted += k

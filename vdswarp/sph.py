@@ -114,6 +114,10 @@ class SPHParams:
         accel_limit: clamp of |SPH acceleration| [m/s^2] (Fluids' SPH_LIMIT); 0 = off.
         speed_limit: clamp of |velocity| [m/s]; 0 = off.
         restitution: wall restitution coefficient in [0, 1].
+        resting_factor: resting-contact threshold in units of ``|a| dt`` (``a``: a ball's total
+            acceleration, SPH plus gravity): a ball approaching a wall slower than
+            ``resting_factor |a| dt`` (the speed a resting ball gains in a step) gets restitution
+            0, so a ball at rest on a wall keeps no bounce velocity; 0 disables it.
         friction: wall Coulomb friction coefficient >= 0.
         dt: suggested time step [s].
         spacing: suggested initial lattice spacing [m] (None: ``2 particle_radius``).
@@ -134,6 +138,7 @@ class SPHParams:
     speed_limit: float = 0.0
     restitution: float = 0.0
     friction: float = 0.0
+    resting_factor: float = 2.0
     dt: float = 2.0e-4
     spacing: float | None = None
 
@@ -142,7 +147,8 @@ class SPHParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"SPHParams.{name} must be a positive number, got {v!r}")
-        for name in ("viscosity", "stiffness", "sound_speed", "accel_limit", "speed_limit", "friction"):
+        nonneg = ("viscosity", "stiffness", "sound_speed", "accel_limit", "speed_limit", "friction")
+        for name in (*nonneg, "resting_factor"):
             v = getattr(self, name)
             if not (v >= 0.0):
                 raise ValueError(f"SPHParams.{name} must be >= 0, got {v!r}")
@@ -464,6 +470,7 @@ class SPHModel:
         b.mesh_mode = _MESH_MODES[self.mesh_side] if self.wp_mesh is not None else 0
         b.restitution = float(self.params.restitution)
         b.friction = float(self.params.friction)
+        b.rest_speed = 0.0  # SPHSolver.step sets resting_factor |g| dt
         return b
 
     def default_masses(self, radii) -> np.ndarray:
@@ -634,6 +641,7 @@ class SPHSolver:
         self._accel_buf = None
         self._gravity = wp.vec3(*p.gravity)
         self._clamp = int(p.clamp_negative_pressure)
+        self._g = float(np.linalg.norm(p.gravity))
 
     def _grid_for(self, cell: float) -> wp.HashGrid:
         dom = self.model.domain
@@ -705,6 +713,8 @@ class SPHSolver:
             return
         p = self.model.params
         dev = self.model.device
+        # the resting threshold of later apply_boundaries calls (the kernel uses each ball's |a|)
+        self.model.boundaries.rest_speed = p.resting_factor * self._g * float(dt)
         self.compute_density(state_in)
         h_max = self.model.kappa * state_in.max_radius
         accel = self._scratch(n)
@@ -739,10 +749,16 @@ class SPHSolver:
                 p.accel_limit,
                 p.speed_limit,
                 self.model.boundaries,
+                p.resting_factor,
             ],
             outputs=[state_out.positions, state_out.velocities],
             device=dev,
         )
+
+    @property
+    def accelerations(self) -> wp.array | None:
+        """SPH accelerations [m/s^2] (n,) of the last :meth:`step` (before the limiter and gravity)."""
+        return self._accel
 
     def apply_boundaries(self, state: SPHState, *, prev_positions=None) -> None:
         """Apply all walls of the model to ``state`` in place (no SPH forces, no integration).
@@ -752,6 +768,9 @@ class SPHSolver:
             prev_positions: positions [m] (n, 3) before the last move (``wp.array`` of vec3 or
                 numpy); with them the mesh test sweeps each ball's path so it cannot tunnel, and
                 the cylinder knows each ball's side. Without them only the closest-point push-out runs.
+
+        Resting contacts get restitution 0 below the threshold of the last :meth:`step`
+        (``resting_factor |g| dt``; none before the first step).
         """
         apply_boundaries(self.model, state, prev_positions=prev_positions)
 

@@ -57,18 +57,50 @@ class Scene:
         return 1.0 / (self.fps * self.steps_per_frame)
 
 
+def _number(kind, test, expect):
+    """An argparse ``type`` parsing ``kind`` and checking ``test``; errors say ``expected EXPECT``."""
+
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expect}, got {text!r}") from None
+        if not test(value):
+            raise argparse.ArgumentTypeError(f"expected {expect}, got {text!r}")
+        return value
+
+    parse.__name__ = expect  # argparse names the type in some messages
+    return parse
+
+
+#: argparse types of the scene flags (argparse names the flag in the error)
+positive_int = _number(int, lambda v: v >= 1, "a positive integer")
+nonnegative_int = _number(int, lambda v: v >= 0, "a non-negative integer")
+positive_float = _number(float, lambda v: math.isfinite(v) and v > 0, "a positive number")
+ratio_float = _number(float, lambda v: math.isfinite(v) and v >= 1, "a number >= 1")
+
+
+class SceneArgumentParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, ``PROG: error: argument --FLAG: ...`` (exit 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60) -> None:
     g = p.add_argument_group("common scene flags")
     g.add_argument(
         "--device", default="cpu", help="Warp device of the SPH substeps (cpu, cuda:0; default cpu)"
     )
     g.add_argument(
-        "--num-frames", type=int, default=default_frames, help=f"frames (default {default_frames})"
+        "--num-frames", type=positive_int, default=default_frames, help=f"frames (default {default_frames})"
     )
     g.add_argument(
         "--output", default=None, help="OUT.usd or OUT.usda (default NAME.usd in the current folder)"
     )
-    g.add_argument("--seed", type=int, default=0, help="random seed of the initial balls (default 0)")
+    g.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="random seed of the initial balls (default 0)"
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     g.add_argument("--preview", default=None, help="PNG of the last frame (default: OUT.png)")
     g.add_argument("--no-preview", action="store_true", help="write no PNG")
@@ -79,7 +111,9 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60
         default="diagram",
         help="contact candidates: the Voronoi diagram's neighbour pairs (default), or a hash grid",
     )
-    g.add_argument("--checkpoint-every", type=int, default=0, help="checkpoint every N frames (0: never)")
+    g.add_argument(
+        "--checkpoint-every", type=nonnegative_int, default=0, help="checkpoint every N frames (0: never)"
+    )
     g.add_argument("--resume", action="store_true", help="continue from OUT.ckpt.npz")
 
 
@@ -313,7 +347,7 @@ def scene_main(module_name: str, description: str, add_arguments, build, *, defa
     name = module_name.rsplit(".", 1)[-1]
 
     def make_parser(prog=None):
-        p = argparse.ArgumentParser(prog=prog, description=description)
+        p = SceneArgumentParser(prog=prog, description=description)
         add_arguments(p)
         add_common_arguments(p, default_frames=default_frames)
         return p
@@ -325,6 +359,9 @@ def scene_main(module_name: str, description: str, add_arguments, build, *, defa
         except ValueError as e:
             print(f"{name}: error: {e}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:
+            print(f"{name}: interrupted", file=sys.stderr)
+            return 130
         return 0
 
     main.make_parser = make_parser

@@ -68,3 +68,47 @@ def winding_number(
         )
         out[s : s + chunk] = 2.0 * np.arctan2(num, den).sum(axis=1) / (4.0 * np.pi)
     return out
+
+
+def mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, reach: float) -> np.ndarray:
+    """Unsigned distance [m] (n,) from points (n, 3) to a triangle mesh, capped at ``reach``.
+
+    Exact closest points (``trimesh.triangles.closest_point``, float64) on the triangles whose
+    bounding sphere comes within ``reach`` of a point; points farther than ``reach`` from every
+    triangle get ``reach``. Independent of the collision kernels (no ``wp.Mesh``).
+    """
+    from trimesh.triangles import closest_point
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    cen = tri.mean(axis=1)
+    rad = np.sqrt(((tri - cen[:, None]) ** 2).sum(axis=2)).max(axis=1)
+    out = np.full(len(p), float(reach))
+    for s in range(0, len(p), 256):
+        q = p[s : s + 256]
+        dc = np.sqrt(((q[:, None, :] - cen[None]) ** 2).sum(axis=2))
+        pi, ti = np.nonzero(dc - rad[None] < reach)
+        if len(pi) == 0:
+            continue
+        cp = closest_point(tri[ti], q[pi])
+        d = np.sqrt(((cp - q[pi]) ** 2).sum(axis=1))
+        np.minimum.at(out, s + pi, d)
+    return out
+
+
+def box_mesh(lo, hi):
+    """A closed, outward-oriented trimesh of the axis-aligned box ``[lo, hi]`` [m]."""
+    import trimesh
+
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    m = trimesh.creation.box(extents=hi - lo)
+    m.apply_translation((lo + hi) / 2)
+    return m
+
+
+def ground_mesh(lo, hi, z: float = 0.0):
+    """The ground plane ``z`` as a quad over ``[lo, hi]`` in x and y (two triangles, normal +z)."""
+    import trimesh
+
+    v = [[lo[0], lo[1], z], [hi[0], lo[1], z], [hi[0], hi[1], z], [lo[0], hi[1], z]]
+    return trimesh.Trimesh(np.asarray(v, dtype=np.float64), [[0, 1, 2], [0, 2, 3]], process=False)

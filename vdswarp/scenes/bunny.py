@@ -14,8 +14,8 @@ import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
 from ..sph import SPHModel, load_mesh, random_block
-from ._common import Scene, scene_main
-from ._shapes import winding_number
+from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ._shapes import box_mesh, mesh_distance, winding_number
 
 DESCRIPTION = __doc__.split("\n")[0]
 REPO = Path(__file__).resolve().parents[2]
@@ -23,9 +23,9 @@ DEFAULT_MESH = REPO / ".." / "shared" / "meshes" / "bunny.obj"
 
 
 def add_arguments(p):
-    p.add_argument("--balls", type=int, default=400, help="number of balls (default 400)")
-    p.add_argument("--r-max", type=float, default=0.004, help="largest radius [m] (default 0.004)")
-    p.add_argument("--ratio", type=float, default=2.0, help="r_max / r_min (default 2)")
+    p.add_argument("--balls", type=positive_int, default=400, help="number of balls (default 400)")
+    p.add_argument("--r-max", type=positive_float, default=0.004, help="largest radius [m] (default 0.004)")
+    p.add_argument("--ratio", type=ratio_float, default=2.0, help="r_max / r_min (default 2)")
     p.add_argument("--mesh", default=None, help="bunny mesh (default ../shared/meshes/bunny.obj)")
 
 
@@ -57,7 +57,9 @@ def build(args) -> Scene:
 
     def inside(xs, rs):
         ok = ((xs >= lo + rs[:, None] - 1e-6) & (xs <= hi - rs[:, None] + 1e-6)).all(axis=1)
-        return ok & (winding_number(xs, V, F) < 0.5)
+        # the centre outside the bunny and the whole ball too (distance to the surface >= r)
+        clear = mesh_distance(xs, V, F, 2.0 * float(rs.max())) >= rs - 1e-6
+        return ok & clear & (winding_number(xs, V, F) < 0.5)
 
     return Scene(
         "bunny",
@@ -66,7 +68,7 @@ def build(args) -> Scene:
         GranularParams(),
         fps=30.0,
         steps_per_frame=4,
-        meshes={"bunny": m},
+        meshes={"bunny": m, "box": box_mesh(*box)},
         inside=inside,
         camera=((0.25, -0.33, 0.3), (0.0, 0.0, 0.07)),
     )

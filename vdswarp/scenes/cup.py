@@ -12,17 +12,17 @@ import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
 from ..sph import SPHModel, random_block
-from ._common import Scene, scene_main
-from ._shapes import cup_mesh, cup_profile, polygon_distance
+from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ._shapes import box_mesh, cup_mesh, cup_profile, mesh_distance, polygon_distance
 
 DESCRIPTION = __doc__.split("\n")[0]
 SECTIONS = 48
 
 
 def add_arguments(p):
-    p.add_argument("--balls", type=int, default=400, help="number of balls (default 400)")
-    p.add_argument("--r-max", type=float, default=0.004, help="largest radius [m] (default 0.004)")
-    p.add_argument("--ratio", type=float, default=2.0, help="r_max / r_min (default 2)")
+    p.add_argument("--balls", type=positive_int, default=400, help="number of balls (default 400)")
+    p.add_argument("--r-max", type=positive_float, default=0.004, help="largest radius [m] (default 0.004)")
+    p.add_argument("--ratio", type=ratio_float, default=2.0, help="r_max / r_min (default 2)")
 
 
 def build(args) -> Scene:
@@ -49,13 +49,14 @@ def build(args) -> Scene:
     model = SPHModel(params, ground=0.0, box=box, mesh=mesh, mesh_side="outside", device=args.device)
     state = model.state(x, radii=r)
     lo, hi = np.array(box[0]), np.array(box[1])
-    tol_mesh = prof[1, 0] * (1.0 - np.cos(np.pi / SECTIONS)) + 1e-6
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
     def inside(xs, rs):
         ok = ((xs >= lo + rs[:, None] - 1e-6) & (xs <= hi - rs[:, None] + 1e-6)).all(axis=1)
         rho = np.hypot(xs[:, 0], xs[:, 1])
-        d, inn = polygon_distance(np.column_stack([rho, xs[:, 2]]), prof)
-        return ok & ~inn & (d >= rs - tol_mesh)
+        _, inn = polygon_distance(np.column_stack([rho, xs[:, 2]]), prof)  # centre in the wall?
+        clear = mesh_distance(xs, V, F, 2.0 * float(rs.max())) >= rs - 1e-6  # the ball off the mesh
+        return ok & ~inn & clear
 
     return Scene(
         name="cup",
@@ -64,7 +65,7 @@ def build(args) -> Scene:
         granular=GranularParams(restitution=0.3, friction=0.3, sph_substeps=2),
         fps=30.0,
         steps_per_frame=4,
-        meshes={"cup": mesh},
+        meshes={"cup": mesh, "box": box_mesh(*box)},
         inside=inside,
         camera=((0.13, -0.18, 0.17), (0.0, 0.0, 0.045)),
     )

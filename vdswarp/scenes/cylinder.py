@@ -10,15 +10,15 @@ import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
 from ..sph import Cylinder, SPHModel, random_block
-from ._common import Scene, scene_main
+from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
 
 DESCRIPTION = __doc__.split("\n")[0]
 
 
 def add_arguments(p):
-    p.add_argument("--balls", type=int, default=156, help="number of balls (default 156)")
-    p.add_argument("--r-max", type=float, default=0.004, help="largest radius [m] (default 0.004)")
-    p.add_argument("--ratio", type=float, default=2.0, help="r_max / r_min (default 2)")
+    p.add_argument("--balls", type=positive_int, default=156, help="number of balls (default 156)")
+    p.add_argument("--r-max", type=positive_float, default=0.004, help="largest radius [m] (default 0.004)")
+    p.add_argument("--ratio", type=ratio_float, default=2.0, help="r_max / r_min (default 2)")
 
 
 def build(args) -> Scene:

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 from ..granular import GranularParams, granular_sph_params
 from ..sph import SPHModel, random_block
-from ._common import Scene, scene_main
+from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ._shapes import ground_mesh
 
 DESCRIPTION = __doc__.split("\n")[0]
 
 
 def add_arguments(p):
-    p.add_argument("--balls", type=int, default=300, help="number of balls (default 300)")
-    p.add_argument("--r-max", type=float, default=0.004, help="largest radius [m] (default 0.004)")
-    p.add_argument("--ratio", type=float, default=2.0, help="r_max / r_min (default 2)")
+    p.add_argument("--balls", type=positive_int, default=300, help="number of balls (default 300)")
+    p.add_argument("--r-max", type=positive_float, default=0.004, help="largest radius [m] (default 0.004)")
+    p.add_argument("--ratio", type=ratio_float, default=2.0, help="r_max / r_min (default 2)")
 
 
 def build(args) -> Scene:
@@ -27,11 +28,9 @@ def build(args) -> Scene:
         radius=(r_min, r_max),
         seed=args.seed,
     )
+    domain = ((-0.3, -0.3, 0.0), (0.3, 0.3, 0.1 + side))
     model = SPHModel(
-        granular_sph_params(0.5 * (r_min + r_max)),
-        ground=0.0,
-        domain=((-0.3, -0.3, 0.0), (0.3, 0.3, 0.1 + side)),
-        device=args.device,
+        granular_sph_params(0.5 * (r_min + r_max)), ground=0.0, domain=domain, device=args.device
     )
 
     def inside(xs, rs):
@@ -44,6 +43,7 @@ def build(args) -> Scene:
         GranularParams(),
         fps=30.0,
         steps_per_frame=4,
+        meshes={"ground": ground_mesh(domain[0], domain[1], 0.0)},
         inside=inside,
         camera=((0.12, -0.16, 0.12), (0.0, 0.0, 0.01)),
     )
