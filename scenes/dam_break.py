@@ -9,25 +9,39 @@ Parameters are :data:`vdswarp.sph.WATER` rescaled to the resolution: ball radius
 ``r = a / (2 resolution)``, ``h = 3.4 r``, sound speed ``c = 10 sqrt(2 g 2a)`` (density varies by about 1%),
 ``dt = 0.24 h / c`` and the numerical viscosity scaled with ``h c``.
 
-Output: ``--output OUT.usd`` (or ``.usda``) writes a USD stage with one ``UsdGeom.Points`` prim whose
-positions and widths are time-sampled per frame (frame number = time code, 1 / frame-dt codes per
-second); ``--output OUT.npz`` writes arrays ``positions`` (frames, n, 3) [m], ``radii`` (n,) [m],
-``times`` (frames,) [s]. Both are written atomically at the end.
+Output (the project's export spec, the same :class:`vdswarp.usd.UsdWriter` as the granular
+scenes): ``--output OUT.usd`` (or ``.usda``) streams a USD stage with ``defaultPrim = "World"``, z up,
+``metersPerUnit = 1``, ``timeCodesPerSecond = framesPerSecond = fps = 1 / frame-dt`` and time codes
+0 .. ``--num-frames`` (frame number = time code): ``/World/balls`` is a ``UsdGeom.Points`` with
+per-frame ``points`` [m], ``widths`` = 2 r [m], ``velocities`` [m/s] and ``ids`` (stable ball ids), and
+``/World/tank`` is the tank box as a static ``UsdGeom.Mesh``. ``--output OUT.npz`` writes arrays
+``positions`` (frames, n, 3) [m], ``radii`` (n,) [m], ``times`` (frames,) [s]. Outputs appear
+atomically at the end (nothing on an error); a missing output folder is an error, never created.
+Bad flags are one-line errors naming the flag (exit 2). Progress (frame, T, Z, ball-steps/s, ETA)
+goes to stderr: one updating line on a terminal, else about ten full lines; none with ``--quiet``.
 
 Run: ``python scenes/dam_break.py --device cpu --resolution 8 --num-frames 40 --front-csv front.csv``.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
+import shutil
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from vdswarp.io import atomic_path, atomic_write
+from vdswarp.io import atomic_path, atomic_write, check_output_path
+from vdswarp.scenes._common import (
+    SceneArgumentParser,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 from vdswarp.sph import WATER, SPHModel, SPHSolver, lattice_block
+from vdswarp.usd import SUFFIXES as USD_SUFFIXES
 
 G = 9.81
 
@@ -80,31 +94,102 @@ def check_invariants(model, state, *, tol: float = 1e-6) -> None:
         raise AssertionError(f"{int(bad.sum())} balls outside the tank, e.g. ball {int(np.argmax(bad))}")
 
 
-def _write_usd(path, frames, radii, frame_dt):
-    from pxr import Usd, UsdGeom, Vt
+def tank_mesh(model):
+    """(vertices (8, 3) [m], faces (12, 3)) of the tank box, a closed outward triangle mesh."""
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in model.box)
+    v = np.array([[(hi if (k >> a) & 1 else lo)[a] for a in range(3)] for k in range(8)])
+    # two triangles per face, counter-clockwise seen from outside (vertex k: bit a set = hi in axis a)
+    # fmt: off
+    f = np.array([
+        [0, 2, 3], [0, 3, 1],  # z = lo
+        [4, 5, 7], [4, 7, 6],  # z = hi
+        [0, 1, 5], [0, 5, 4],  # y = lo
+        [2, 6, 7], [2, 7, 3],  # y = hi
+        [0, 4, 6], [0, 6, 2],  # x = lo
+        [1, 3, 7], [1, 7, 5],  # x = hi
+    ])
+    # fmt: on
+    return v, f
 
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    stage.SetStartTimeCode(0)
-    stage.SetEndTimeCode(max(len(frames) - 1, 0))
-    stage.SetTimeCodesPerSecond(1.0 / frame_dt)
-    pts = UsdGeom.Points.Define(stage, "/dam_break/balls")
-    widths = Vt.FloatArray([float(w) for w in 2.0 * radii])
-    for k, x in enumerate(frames):
-        pts.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(x, dtype=np.float32)), k)
-        pts.GetWidthsAttr().Set(widths, k)
-    with atomic_path(path) as tmp:
-        stage.GetRootLayer().Export(str(tmp))
+
+class _Progress:
+    """Progress on stderr: ``\\r``-updated on a terminal, else about ten full lines; nothing if quiet."""
+
+    def __init__(self, total: int, quiet: bool):
+        self.total, self.quiet = total, quiet
+        self.tty = sys.stderr.isatty()
+        self.every = max(1, total // 10)
+
+    def update(self, done: int, line: str) -> None:
+        if self.quiet:
+            return
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif done == self.total or done % self.every == 0:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if not self.quiet and self.tty:
+            print(file=sys.stderr)
+
+
+def _output_kind(out) -> str | None:
+    if not out:
+        return None
+    suffix = Path(out).suffix.lower()
+    if suffix in USD_SUFFIXES:
+        return "usd"
+    if suffix == ".npz":
+        return "npz"
+    raise ValueError(f"--output must end in .usd, .usda or .npz, got {str(out)!r}")
+
+
+def validate(args) -> str | None:
+    """Check the flags and output paths before any work; returns the output kind (usd, npz, None).
+
+    Raises:
+        ValueError: one line naming the flag (a missing output folder included; nothing is created).
+    """
+    if not args.num_frames >= 1:
+        raise ValueError(f"--num-frames must be >= 1, got {args.num_frames}")
+    for flag, value in (("--frame-dt", args.frame_dt), ("--width", args.width)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{flag} must be a positive number, got {value!r}")
+    if args.resolution < 2:
+        raise ValueError(f"--resolution must be >= 2, got {args.resolution}")
+    if args.depth_layers < 1:
+        raise ValueError(f"--depth-layers must be >= 1, got {args.depth_layers}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    kind = _output_kind(args.output)
+    if kind:
+        check_output_path(args.output, "--output")
+    if args.front_csv:
+        check_output_path(args.front_csv, "--front-csv")
+        if args.output and Path(args.front_csv).resolve() == Path(args.output).resolve():
+            raise ValueError("--front-csv and --output name the same file")
+    return kind
+
+
+def _discard(writer) -> None:
+    """Drop an unfinished USD output (streams and parts folder); the output file is never touched."""
+    if writer is not None and not writer.closed:
+        writer.abort()
+        shutil.rmtree(writer.parts, ignore_errors=True)
 
 
 def run(args) -> dict:
-    """Run the scene; returns ``{"T": ..., "Z": ..., "model": ..., "state": ...}``."""
-    from vdswarp import _warp
+    """Run the scene; returns ``{"T", "Z", "model", "state", "output"}``.
 
+    Raises:
+        ValueError: bad flags or output paths (before any simulation; nothing written).
+        AssertionError: an invariant failed at the end (:func:`check_invariants`; nothing written).
+    """
+    from vdswarp import _warp
+    from vdswarp.usd import UsdWriter
+
+    kind = validate(args)
     _warp.init()
-    if args.output and not str(args.output).lower().endswith((".usd", ".usda", ".usdc", ".npz")):
-        raise ValueError(f"--output must end in .usd, .usda, .usdc or .npz, got {str(args.output)!r}")
     model, state, params = build(
         a=args.width,
         resolution=args.resolution,
@@ -118,67 +203,79 @@ def run(args) -> dict:
     substeps = max(1, math.ceil(args.frame_dt / dt - 1e-9))
     dt = args.frame_dt / substeps
     n = state.count
-    if not args.quiet:
-        print(
-            f"dam break: {n} balls, r = {params.particle_radius * 1e3:.2f} mm, dt = {dt:.2e} s, "
-            f"{substeps} substeps/frame, device {model.device}",
-            file=sys.stderr,
-        )
-    ts, xf, frames = [0.0], [front_position(state)], [state.positions.numpy().copy()]
-    t0 = time.perf_counter()
-    for f in range(1, args.num_frames + 1):
-        for _ in range(substeps):
-            solver.step(state, state, dt)
-        ts.append(f * args.frame_dt)
-        xf.append(front_position(state))
-        if args.output:
-            frames.append(state.positions.numpy().copy())
-        if not args.quiet:
-            el = time.perf_counter() - t0
-            rate = f * substeps * n / el
-            eta = el / f * (args.num_frames - f)
-            print(
-                f"\rframe {f}/{args.num_frames}  T = {ts[-1] * math.sqrt(2 * G / a):5.2f}  "
-                f"Z = {xf[-1] / a:5.2f}  {rate:,.0f} ball-steps/s  ETA {eta:5.1f} s",
-                end="",
-                file=sys.stderr,
-                flush=True,
+    radii = state.radii.numpy().copy()
+    ids = np.arange(n, dtype=np.int64)  # the state order: balls are never added, removed or sorted
+    writer = None
+    ts, xf = [0.0], [front_position(state)]
+    frames = [state.positions.numpy().copy()] if kind == "npz" else None
+    try:
+        if kind == "usd":
+            writer = UsdWriter(args.output, fps=1.0 / args.frame_dt, kind="sph")
+            writer.add_mesh("tank", *tank_mesh(model))
+            writer.write_frame(
+                0, state.positions.numpy(), radii, velocities=state.velocities.numpy(), ids=ids
             )
-    if not args.quiet:
-        print(file=sys.stderr)
-    check_invariants(model, state)
-    T = np.asarray(ts) * math.sqrt(2.0 * G / a)
-    Z = np.asarray(xf) / a
-    if args.front_csv:
-        atomic_write(
-            args.front_csv, "T,Z\n" + "".join(f"{t:.6f},{z:.6f}\n" for t, z in zip(T, Z, strict=True))
-        )
-    if args.output:
-        out = str(args.output)
-        radii = state.radii.numpy()
-        if out.lower().endswith(".npz"):
-            with atomic_path(out) as tmp:
+        if not args.quiet:
+            print(
+                f"dam break: {n} balls, r = {params.particle_radius * 1e3:.2f} mm, dt = {dt:.2e} s, "
+                f"{substeps} substeps/frame, device {model.device}",
+                file=sys.stderr,
+            )
+        prog = _Progress(args.num_frames, args.quiet)
+        t0 = time.perf_counter()
+        for f in range(1, args.num_frames + 1):
+            for _ in range(substeps):
+                solver.step(state, state, dt)
+            ts.append(f * args.frame_dt)
+            xf.append(front_position(state))
+            if writer is not None:
+                writer.write_frame(
+                    f, state.positions.numpy(), radii, velocities=state.velocities.numpy(), ids=ids
+                )
+            elif frames is not None:
+                frames.append(state.positions.numpy().copy())
+            if not args.quiet:
+                el = time.perf_counter() - t0
+                rate = f * substeps * n / el if el > 0 else 0.0
+                eta = el / f * (args.num_frames - f)
+                prog.update(
+                    f,
+                    f"frame {f}/{args.num_frames}  T = {ts[-1] * math.sqrt(2 * G / a):5.2f}  "
+                    f"Z = {xf[-1] / a:5.2f}  {rate:,.0f} ball-steps/s  ETA {eta:5.1f} s",
+                )
+        prog.close()
+        check_invariants(model, state)
+        T = np.asarray(ts) * math.sqrt(2.0 * G / a)
+        Z = np.asarray(xf) / a
+        if writer is not None:
+            writer.close()
+        elif frames is not None:
+            with atomic_path(args.output) as tmp:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, positions=np.asarray(frames), radii=radii, times=np.asarray(ts))
-        elif out.lower().endswith((".usd", ".usda", ".usdc")):
-            _write_usd(out, frames, radii, args.frame_dt)
-        else:
-            raise ValueError(f"--output must end in .usd, .usda, .usdc or .npz, got {out!r}")
-    return {"T": T, "Z": Z, "model": model, "state": state}
+        if args.front_csv:
+            atomic_write(
+                args.front_csv, "T,Z\n" + "".join(f"{t:.6f},{z:.6f}\n" for t, z in zip(T, Z, strict=True))
+            )
+    except BaseException:
+        _discard(writer)
+        raise
+    out = Path(args.output) if kind else None
+    return {"T": T, "Z": Z, "model": model, "state": state, "output": out}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def build_parser() -> SceneArgumentParser:
+    p = SceneArgumentParser(prog="dam_break", description=__doc__.split("\n")[0])
     p.add_argument("--device", default=None, help="Warp device (cpu, cuda:0; default: CUDA if present)")
-    p.add_argument("--num-frames", type=int, default=60, help="frames to simulate (default 60)")
-    p.add_argument("--frame-dt", type=float, default=0.005, help="seconds per frame (default 0.005)")
-    p.add_argument("--output", default=None, help="OUT.usd (time-sampled points) or OUT.npz")
+    p.add_argument("--num-frames", type=positive_int, default=60, help="frames to simulate (default 60)")
+    p.add_argument("--frame-dt", type=positive_float, default=0.005, help="seconds per frame (default 0.005)")
+    p.add_argument("--output", default=None, help="OUT.usd/.usda (points, tank mesh) or OUT.npz")
     p.add_argument("--front-csv", default=None, help="write the surge front as CSV columns T,Z")
-    p.add_argument("--seed", type=int, default=0, help="seed of the initial lattice jitter")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the initial lattice jitter")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--resolution", type=int, default=10, help="balls across the column width a (default 10)")
-    p.add_argument("--depth-layers", type=int, default=4, help="balls across the slab (default 4)")
-    p.add_argument("--width", type=float, default=0.1, help="column width a [m] (default 0.1)")
+    p.add_argument("--depth-layers", type=positive_int, default=4, help="balls across the slab (default 4)")
+    p.add_argument("--width", type=positive_float, default=0.1, help="column width a [m] (default 0.1)")
     return p
 
 
@@ -189,8 +286,15 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"dam_break: error: {e}", file=sys.stderr)
         return 2
+    except AssertionError as e:
+        print(f"dam_break: error: invariant violated: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("dam_break: interrupted", file=sys.stderr)
+        return 130
     if not args.quiet:
-        print(f"final T = {res['T'][-1]:.2f}, Z = {res['Z'][-1]:.2f}", file=sys.stderr)
+        wrote = f", wrote {res['output']} ({len(res['T'])} frames)" if res["output"] else ""
+        print(f"final T = {res['T'][-1]:.2f}, Z = {res['Z'][-1]:.2f}{wrote}", file=sys.stderr)
     return 0
 
 

@@ -98,3 +98,12 @@ def test_vertices_file_keeps_full_precision_at_tiny_scale(tmp_path):
     d = voronoi.build(c, r)
     np.testing.assert_allclose(rows[:, 4:7], d.vertex_centers, rtol=1e-15, atol=0)
     np.testing.assert_allclose(rows[:, 7], d.vertex_radii, rtol=1e-15, atol=0)
+
+
+def test_build_reports_progress_per_round():
+    from vdswarp import voronoi
+    from vdswarp._cmd_voronoi import random_balls
+
+    lines = []
+    d = voronoi.build(*random_balls(3000, seed=1), progress=lines.append)
+    assert len(lines) == d.stats["rounds"] and "vertices/s" in lines[-1] and "ETA" in lines[-1]

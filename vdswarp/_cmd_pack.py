@@ -137,7 +137,7 @@ def run(a) -> int:
             from .usd import UsdWriter
 
             # one frame: the packing (UsdGeom.Points, widths = 2 r) with its float64 values as primvars
-            w = UsdWriter(a.output, fps=1.0, exact=True)
+            w = UsdWriter(a.output, fps=1.0, exact=True, kind="packing")
             w.write_frame(0, res.centers, res.radii)
             w.close()
         else:

@@ -32,6 +32,35 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+class _ProgressLine:
+    """Progress of a long build on stderr: from 1 s on, at most once a second, rewritten in place
+    on a terminal (full lines every 5 s otherwise)."""
+
+    def __init__(self):
+        import sys
+
+        self.err = sys.stderr
+        self.tty = self.err.isatty()
+        self.t0 = self.last = time.perf_counter()
+        self.width = 0
+
+    def __call__(self, msg: str) -> None:
+        now = time.perf_counter()
+        if now - self.t0 < 1.0 or now - self.last < (1.0 if self.tty else 5.0):
+            return
+        self.last = now
+        line = f"[voronoi] {now - self.t0:6.1f} s  {msg}"
+        if self.tty:
+            print(f"\r{line:<{self.width}}", end="", file=self.err, flush=True)
+            self.width = max(self.width, len(line))
+        else:
+            print(line, file=self.err, flush=True)
+
+    def close(self) -> None:
+        if self.tty and self.width:
+            print(file=self.err)
+
+
 def random_balls(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """n random balls: radii uniform in [0.5, 1.5], centres uniform in a cube with 0.125 balls per unit volume."""
     rng = np.random.default_rng(seed)
@@ -77,7 +106,10 @@ def run(args) -> int:
     from . import voronoi
 
     t0 = time.perf_counter()
-    d = voronoi.build(centers, radii, device=args.device, threads=args.threads)
+    printer = None if args.quiet else _ProgressLine()
+    d = voronoi.build(centers, radii, device=args.device, threads=args.threads, progress=printer)
+    if printer is not None:
+        printer.close()
     seconds = time.perf_counter() - t0
     if args.vertices:
         atomic_write(args.vertices, vertices_text(d))

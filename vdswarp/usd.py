@@ -76,6 +76,8 @@ class UsdWriter:
         path: output ``.usd`` or ``.usda`` file.
         fps: frames per second (time codes per second) [1/s].
         instancer: also write a PointInstancer of spheres.
+        exact: also write the float64 centres and radii as primvars (see the module docstring).
+        kind: what wrote the stage ("granular", "packing", "sph"), in its customLayerData.
         root: name of the root Xform prim.
     """
 
@@ -84,7 +86,7 @@ class UsdWriter:
     _EXACT_STREAMS = ("x_centers", "x_radii")
 
     def __init__(self, path, *, fps: float, instancer: bool = False, root: str = "World", exact: bool = False,
-                 _resume=None):
+                 kind: str = "granular", _resume=None):
         self.path = Path(path)
         if self.path.suffix.lower() not in SUFFIXES:
             raise ValueError(f"USD output must end in {' or '.join(SUFFIXES)}, got {str(path)!r}")
@@ -95,6 +97,7 @@ class UsdWriter:
         self.fps = float(fps)
         self.instancer = bool(instancer)
         self.exact = bool(exact)
+        self.kind = str(kind)  # what wrote the stage (customLayerData "vdswarp")
         self.root = root
         self.parts = self.path.with_name(self.path.name + ".parts")
         names = (self._STREAMS + (self._INST_STREAMS if self.instancer else ())
@@ -199,6 +202,7 @@ class UsdWriter:
             "fps": self.fps,
             "instancer": self.instancer,
             "exact": self.exact,
+            "kind": self.kind,
             "root": self.root,
             "first_frame": self.first_frame,
             "last_frame": self.last_frame,
@@ -214,7 +218,7 @@ class UsdWriter:
             raise ValueError(f"cannot resume USD output: {parts} is missing")
         return cls(
             meta["path"], fps=meta["fps"], instancer=meta["instancer"], root=meta["root"],
-            exact=meta.get("exact", False), _resume=meta
+            exact=meta.get("exact", False), kind=meta.get("kind", "granular"), _resume=meta
         )
 
     # -- assembly ----------------------------------------------------------------------------------
@@ -226,7 +230,7 @@ class UsdWriter:
             fh.close()
         start = 0 if self.first_frame is None else self.first_frame
         end = start if self.last_frame is None else self.last_frame
-        meta = {"vdswarp": "granular", "frames": 0 if self.first_frame is None else end - start + 1}
+        meta = {"vdswarp": self.kind, "frames": 0 if self.first_frame is None else end - start + 1}
         with atomic_path(self.path) as tmp:
             with open(tmp, "w", encoding="ascii") as out:
                 out.write(

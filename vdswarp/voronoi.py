@@ -603,7 +603,7 @@ class _Builder:
         return seed_pairs, triples, p, t
 
 
-def build(centers, radii, *, device: str | None = "cpu", threads: int | None = None) -> Diagram:
+def build(centers, radii, *, device: str | None = "cpu", threads: int | None = None, progress=None) -> Diagram:
     """Build the Voronoi diagram of balls.
 
     Args:
@@ -613,6 +613,9 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
         threads: CPU threads for the tracing kernels (None: ``VDSWARP_THREADS`` or all the CPUs
             this process may use). The diagram does not depend on it. Kept by the diagram for
             ``update`` and ``insert``.
+        progress: optional callable taking one text line, called after each tracing round with the
+            vertices found, their rate and an ETA (from ~6.2 vertices per visible ball, the
+            density of random and protein sets: an estimate, not a bound).
 
     Returns:
         The :class:`Diagram`.
@@ -627,6 +630,7 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
     # work on the balls sorted along the grid (cache locality), report in the caller's order
     perm = _spatial_order(c)
     b = _Builder(c[perm], r[perm], device, threads=threads)
+    b.progress = progress
     seed_pairs, triples, p, t = b.seeds()
     identity = bool((perm == np.arange(n)).all())
     d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
@@ -922,6 +926,7 @@ def _trace_all(
             dirty[ids] = True
             continue
         rounds += 1
+        _report_progress(b, rounds, len(table.t), t_start)
         if len(vq) > CHUNK_MIN:
             cls = ((vq * 2654435761) >> 7) % CHUNK_K
             sel = cls == (rounds % CHUNK_K)
@@ -950,6 +955,19 @@ def _trace_all(
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort)
+
+
+def _report_progress(b: _Builder, rounds: int, nv: int, t_start: float) -> None:
+    """One progress line for ``b.progress`` (see :func:`build`)."""
+    report = getattr(b, "progress", None)
+    if report is None:
+        return
+    el = time.perf_counter() - t_start
+    est = max(6.2 * int((b.hidden_by < 0).sum()), nv, 1)
+    rate = nv / el if el > 0 else 0.0
+    eta = (est - nv) / rate if rate > 0 else float("inf")
+    report(f"round {rounds}: {nv:,} vertices (~{100.0 * nv / est:.0f}% of ~{est:,.0f} expected), "
+           f"{rate:,.0f} vertices/s, ETA ~{eta:.0f} s")
 
 
 def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarray:
