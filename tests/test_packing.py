@@ -539,3 +539,14 @@ def test_bad_inputs_clear_errors(argv, msg, capsys):
     assert cli_main(["pack", *argv, "--quiet"]) == 2
     err = capsys.readouterr().err
     assert msg in err and err.count("\n") == 1
+
+
+def test_tiny_radius_with_max_balls_is_quick_and_too_tiny_is_an_error():
+    # the exact-box second run once built the whole simple cubic lattice ((L / 2r)^3 sites) even
+    # when --max-balls had capped the first run: 3 GB at r = 0.01 in a 10 cube, a MemoryError at 1e-4
+    from vdswarp import packing
+
+    res = packing.pack(packing.Box(10.0, 10.0, 10.0), radius=1e-4, max_balls=50, quiet=True)
+    assert len(res.radii) == 50
+    with pytest.raises(ValueError, match="below 1e-07 x the container size"):
+        packing.pack(packing.Box(10.0, 10.0, 10.0), radius=1e-300, quiet=True)

@@ -89,6 +89,7 @@ def test_widths_round_down_and_exact_primvars(tmp_path):
     widths = np.array(UsdGeom.Points(prim).GetWidthsAttr().Get(0), dtype=np.float64)
     assert (widths <= 2 * r).all() and np.allclose(widths, 2 * r, rtol=1e-6)
     pv = UsdGeom.PrimvarsAPI(prim)
+    assert pv.GetPrimvar("vdswarp:centers").GetInterpolation() == UsdGeom.Tokens.vertex
     np.testing.assert_array_equal(np.array(pv.GetPrimvar("vdswarp:centers").Get(0)), x)
     np.testing.assert_array_equal(np.array(pv.GetPrimvar("vdswarp:radii").Get(0)), r)
 

@@ -144,6 +144,10 @@ class Box(_Container):
     def first_lowest(self, r):
         return np.full(3, r)
 
+    def cubic_count(self, r) -> int:
+        """Sites of :meth:`cubic_sites` (without building them)."""
+        return math.prod(int(math.floor(L / (2 * r) * (1 + 1e-12))) for L in self.hi)
+
     def cubic_sites(self, r):
         """Centres (k, 3) of the simple cubic lattice of spacing 2r from the corner at the origin,
         lowest (z, y, x) first: floor(L / 2r) sites per axis."""
@@ -603,6 +607,9 @@ def _report_insert_failure(centers, radii, n_old, err):
 # validation of radii and sizes
 
 
+_RMIN_REL = 1e-7  # the smallest radius, relative to the container size
+
+
 def _check_radii(container, radius, rmin, rmax):
     if radius is not None:
         if rmin is not None or rmax is not None:
@@ -621,6 +628,13 @@ def _check_radii(container, radius, rmin, rmax):
             raise ValueError(f"rmax must be positive, got {rmax!r}")
         if rmin > rmax:
             raise ValueError(f"rmin = {rmin} is larger than rmax = {rmax}")
+    if rmin < _RMIN_REL * container.size:
+        # below the tolerance of the validity checks (1e-9 of the size) a ball is meaningless, and
+        # grids of cells of the ball's size would overflow
+        raise ValueError(
+            f"radius {rmin:g} is below {_RMIN_REL:g} x the container size {container.size:g} "
+            f"(= {_RMIN_REL * container.size:g}): scale the container or the radius"
+        )
     if container.inradius is not None and rmin > container.inradius * (1 + 1e-12):
         raise ValueError(
             f"the container ({container.describe()}) is smaller than one ball of radius {rmin}: "
@@ -672,6 +686,9 @@ class _CellGrid:
         return out
 
 
+_CUBIC_MAX = 2_000_000  # the largest lattice tried as a seed (more would not fit in memory well)
+
+
 def _pack_lowest_best(container, r, progress, max_balls):
     """Lowest-first, and for a box whose simple cubic lattice alone holds at least as many balls
     also lowest-first from that lattice (which then fills what room is left); the one with more
@@ -681,9 +698,11 @@ def _pack_lowest_best(container, r, progress, max_balls):
 
     Returns (centres (n, 3), per-chunk counts)."""
     C, rows = _pack_lowest(container, r, progress, max_balls)
-    if isinstance(container, Box):
-        G = container.cubic_sites(r)
-        if len(G) >= len(C) and len(G) > 1:
+    capped = max_balls is not None and len(C) >= max_balls  # the lattice cannot do better then
+    if isinstance(container, Box) and not capped:
+        k = container.cubic_count(r)  # counted first: the lattice is built only when it may win
+        if len(C) <= k <= _CUBIC_MAX and k > 1:
+            G = container.cubic_sites(r)
             C2, rows2 = _pack_lowest(container, r, progress, max_balls, seed=G)
             if len(C2) > len(C):
                 return C2, rows2

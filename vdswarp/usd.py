@@ -256,8 +256,10 @@ class UsdWriter:
                 self._attr(out, "vector3f[] velocities", "velocities")
                 self._attr(out, "int64[] ids", "ids")
                 if self.exact:
-                    self._attr(out, "double3[] primvars:vdswarp:centers", "x_centers")
-                    self._attr(out, "double[] primvars:vdswarp:radii", "x_radii")
+                    for decl, stream in (("double3[] primvars:vdswarp:centers", "x_centers"),
+                                         ("double[] primvars:vdswarp:radii", "x_radii")):
+                        out.write(f'        {decl} (\n            interpolation = "vertex"\n        )\n')
+                        self._attr(out, decl, stream)
                 out.write("    }\n")
                 for name, (v, f) in self.meshes.items():
                     lo, hi = (v.min(axis=0), v.max(axis=0)) if len(v) else (np.zeros(3), np.zeros(3))
