@@ -231,17 +231,16 @@ def test_dam_break_quiet_and_failure_leave_nothing(tmp_path, capsys, monkeypatch
 def test_dam_break_progress_on_a_terminal(monkeypatch, capsys):
     """On a terminal the progress line updates in place (\\r); elsewhere ~10 full lines."""
     mod = _scene()
-    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
-    prog = mod._Progress(40, quiet=False)
-    for f in range(1, 41):
-        prog.update(f, f"frame {f}/40")
-    prog.close()
-    err = capsys.readouterr().err
+
+    def run(tty):
+        monkeypatch.setattr(sys.stderr, "isatty", lambda: tty, raising=False)
+        prog = mod._Progress(40, quiet=False)
+        for f in range(1, 41):
+            prog.update(f, f"frame {f}/40")
+        prog.close()
+        return capsys.readouterr().err
+
+    err = run(True)
     assert err.count("\r") == 40 and err.endswith("frame 40/40\n")
-    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
-    prog = mod._Progress(40, quiet=False)
-    for f in range(1, 41):
-        prog.update(f, f"frame {f}/40")
-    prog.close()
-    err = capsys.readouterr().err
+    err = run(False)
     assert "\r" not in err and err.splitlines() == [f"frame {f}/40" for f in range(4, 41, 4)]
