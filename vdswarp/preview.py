@@ -149,4 +149,6 @@ def render_scene(scene, path, **kwargs) -> np.ndarray:
     if scene.camera is not None:
         kw["eye"], kw["target"] = scene.camera
     kw.update(kwargs)
-    return render(st.positions.numpy(), st.radii.numpy(), path, meshes=list(scene.meshes.values()), **kw)
+    names = scene.meshes if scene.preview_meshes is None else scene.preview_meshes
+    meshes = [scene.meshes[k] for k in names]
+    return render(st.positions.numpy(), st.radii.numpy(), path, meshes=meshes, **kw)

@@ -36,7 +36,9 @@ class Scene:
         granular: :class:`vdswarp.granular.GranularParams`.
         fps: frames per second of the output [1/s].
         steps_per_frame: granular steps per frame (each ``1 / (fps * steps_per_frame)`` s).
-        meshes: ``{name: trimesh.Trimesh}`` written to USD and drawn in the preview.
+        meshes: ``{name: trimesh.Trimesh}`` written to USD (and drawn in the preview).
+        preview_meshes: names of the meshes drawn in the preview (None: all); a box around the
+            whole scene would hide the container (the ray-caster blends one transparent layer).
         inside: ``f(x (n, 3), r (n,)) -> bool (n,)``, True where a ball is inside its container
             (an analytic test, independent of the collision kernels).
         camera: ``(eye, target)`` [m] for the preview.
@@ -49,6 +51,7 @@ class Scene:
     fps: float = 30.0
     steps_per_frame: int = 4
     meshes: dict = field(default_factory=dict)
+    preview_meshes: tuple | None = None
     inside: object = None
     camera: tuple | None = None
 

@@ -68,6 +68,7 @@ def build(args) -> Scene:
         GranularParams(),
         fps=30.0,
         steps_per_frame=4,
+        preview_meshes=("bunny",),
         meshes={"bunny": m, "box": box_mesh(*box)},
         inside=inside,
         camera=((0.25, -0.33, 0.3), (0.0, 0.0, 0.07)),

@@ -65,6 +65,7 @@ def build(args) -> Scene:
         granular=GranularParams(restitution=0.3, friction=0.3, sph_substeps=2),
         fps=30.0,
         steps_per_frame=4,
+        preview_meshes=("cup",),
         meshes={"cup": mesh, "box": box_mesh(*box)},
         inside=inside,
         camera=((0.13, -0.18, 0.17), (0.0, 0.0, 0.045)),

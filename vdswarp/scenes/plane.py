@@ -43,6 +43,7 @@ def build(args) -> Scene:
         GranularParams(),
         fps=30.0,
         steps_per_frame=4,
+        preview_meshes=(),
         meshes={"ground": ground_mesh(domain[0], domain[1], 0.0)},
         inside=inside,
         camera=((0.12, -0.16, 0.12), (0.0, 0.0, 0.01)),
