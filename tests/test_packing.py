@@ -550,3 +550,12 @@ def test_tiny_radius_with_max_balls_is_quick_and_too_tiny_is_an_error():
     assert len(res.radii) == 50
     with pytest.raises(ValueError, match="below 1e-07 x the container size"):
         packing.pack(packing.Box(10.0, 10.0, 10.0), radius=1e-300, quiet=True)
+
+
+def test_V_in_a_cylinder_slightly_wider_than_a_ball_stacks_two():
+    # D = 2.05 r: a second ball touches only the first and the wall, never a Voronoi vertex or
+    # edge point; V placed 1 ball where 2 stack (H = 4.01 r)
+    res = packing.pack(packing.Cylinder(5.85685, 11.4539), radius=2.857, algorithm="V", quiet=True)
+    assert len(res.radii) == 2
+    c = res.centers
+    assert np.linalg.norm(c[0] - c[1]) >= 2 * 2.857 * (1 - 1e-9)

@@ -467,6 +467,25 @@ def _cylinder_over_ball(cb, rho0, r):
     return np.array([[rho0 * math.cos(phi), rho0 * math.sin(phi), cb[2] + math.sqrt(h2)]])
 
 
+def _narrow_cylinder(container, r) -> bool:
+    """A cylinder at most 4r wide (:func:`_cylinder_over_ball`)."""
+    return isinstance(container, Cylinder) and container.cyl_radius <= 2 * r * (1 + 1e-12)
+
+
+def _cylinder_stack_candidates(container, balls_c, r):
+    """Centres (k, 3) touching one of the balls ``balls_c`` (k, 3) and the wall of a narrow
+    cylinder, the lowest above and the highest below each (:func:`_cylinder_over_ball`)."""
+    rho0 = max(container.cyl_radius - r, 0.0)
+    out = []
+    for cb in balls_c:
+        up = _cylinder_over_ball(cb, rho0, r)
+        if len(up):
+            down = up.copy()
+            down[:, 2] = 2 * cb[2] - up[:, 2]
+            out += [up, down]
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
 def _bisect(same_as_lo, lo, hi, iters):
     """Vectorised bisection: ``same_as_lo(mid)`` (bool array) tells which half keeps the change.
 
@@ -1240,6 +1259,12 @@ def _pack_batched(
                     _, pts = d.edge_points_at_radius(tr, enew)
                     cand.append(pts)
                     cur["found"] += len(pts)
+        if equal and algorithm != "dense" and _narrow_cylinder(container, rmin):
+            # a ball in a cylinder at most 4r wide may touch only the ball below (or above) and the
+            # wall: no Voronoi vertex or edge point is such a centre
+            w = _cylinder_stack_candidates(container, balls_c[max(n_old - m, 0):], rmin)
+            cand.append(w)
+            cur["found"] += len(w)
         if algorithm == "dense" and not is_mesh:
             w = _wall_candidates_linear(container, d, new_mask, rmin)
             if not rows:
