@@ -535,7 +535,8 @@ def _cylinder_variable_t(A3, B3, R, tlo, thi, samples=24, iters=50, ends=False):
         ce, ke = np.nonzero(fin[:, :-1] != fin[:, 1:]) if ends else (ci[:0], k[:0])
         if len(ce):
             kf = np.where(fin[ce, ke], ke, ke + 1)  # the finite sample
-            tf, tn = _bisect(lambda t: np.isfinite(resid(ce, t)[1][:, br]), ts[kf], ts[np.where(kf == ke, ke + 1, ke)], iters)
+            tf, tn = _bisect(lambda t, ce=ce, br=br: np.isfinite(resid(ce, t)[1][:, br]), ts[kf],
+                             ts[np.where(kf == ke, ke + 1, ke)], iters)
             fe = resid(ce, tf)[1][:, br]
             ch = np.isfinite(fe) & ((fe < 0) != (fb[ce, kf] < 0))
             ci = np.concatenate([ci, ce[ch]])
@@ -544,7 +545,7 @@ def _cylinder_variable_t(A3, B3, R, tlo, thi, samples=24, iters=50, ends=False):
         if len(ci) == 0:
             continue
         flo_neg = resid(ci, lo)[1][:, br] < 0
-        lo, hi = _bisect(lambda t: (resid(ci, t)[1][:, br] < 0) == flo_neg, lo, hi, iters)
+        lo, hi = _bisect(lambda t, ci=ci, br=br, neg=flo_neg: (resid(ci, t)[1][:, br] < 0) == neg, lo, hi, iters)
         tm = 0.5 * (lo + hi)
         c, fm = resid(ci, tm)
         keep = np.isfinite(fm[:, br])
