@@ -146,7 +146,8 @@ def test_certificate_matches_brute_force():
 
 @pytest.mark.parametrize(
     "kw",
-    [{"restitution": 1.5}, {"friction": -1}, {"sph_substeps": 0}, {"contacts": "kdtree"}, {"tolerance": 0}],
+    [{"restitution": 1.5}, {"friction": -1}, {"sph_substeps": 0}, {"contacts": "kdtree"}, {"tolerance": 0},
+     {"shock_sweeps": -1}],
 )
 def test_bad_params_raise(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):

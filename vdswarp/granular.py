@@ -23,9 +23,15 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
       normal in projected Gauss-Seidel sweeps over the pairs, sorted bottom-up along gravity; each
       ball moved is put back inside the walls at once (the model's own wall functions, swept from
       the step's start), and when a wall holds one ball of a pair the other takes the rest. The
-      first ``max_iterations // 2`` sweeps use shock propagation (of two balls the lower one holds
-      still, so a resting heap is lifted in one sweep instead of being squeezed into the floor),
-      then inverse-mass weights. Sweeps stop when one changes nothing: every pair is then below
+      first ``GranularParams.shock_sweeps`` sweeps (default ``max_iterations // 2``) use shock
+      propagation (of two balls the lower one holds still, so a resting heap is lifted in one
+      sweep instead of being squeezed into the floor), then inverse-mass weights. Measured
+      trade-off (cube scene, 250 balls 1:10, frames 140-300): with the default the settled pile
+      kept jiggling (frame-to-frame speeds 3-5 mm/s) and its centre of mass crept up 11.92 ->
+      11.98 mm (+6.6e-4 J/kg); with ``shock_sweeps=0`` it rests 0.24 mm lower, its centre of mass
+      constant to 0.002 mm (-4e-5 J/kg, 0.7 mm/s). On a 150-ball pile over frames 40-100, however,
+      0 fluctuates by +-3e-5 J/kg while the default settles monotonically (-1.5e-4): the default is
+      kept until a longer study. Sweeps stop when one changes nothing: every pair is then below
       ``tolerance * r_min / 2`` at float32 positions (the device's precision);
    c. *velocities* (``contact_impulses_gauss_seidel``): for every pair that was in contact the
       relative velocity is reflected about the contact normal with restitution ``e`` and Coulomb
@@ -115,9 +121,11 @@ class GranularParams:
         friction: ball-ball Coulomb friction coefficient ``mu`` >= 0.
         sph_substeps: SPH substeps per granular step (each ``dt / sph_substeps``).
         tolerance: largest overlap left, relative to the smallest radius (1e-6).
-        max_iterations: Gauss-Seidel separation sweeps per round (the first half with shock
-            propagation) before another round, and after ``max_outer`` rounds stuck balls return to
-            their start positions.
+        max_iterations: Gauss-Seidel separation sweeps per round before another round, and after
+            ``max_outer`` rounds stuck balls return to their start positions.
+        shock_sweeps: how many of those sweeps use shock propagation (the lower ball of a pair
+            holds still); None (default): ``max_iterations // 2``; 0: inverse-mass weights only
+            (calmer settled piles, see the module docstring).
         max_outer: rounds of walls + re-separation.
         velocity_passes: Gauss-Seidel sweeps of the contact impulses.
         diagram_device: Warp device of the Voronoi diagram ("cpu").
@@ -139,6 +147,7 @@ class GranularParams:
     sph_substeps: int = 2
     tolerance: float = 1e-6
     max_iterations: int = 200
+    shock_sweeps: int | None = None
     max_outer: int = 8
     velocity_passes: int = 8
     diagram_device: str = "cpu"
@@ -160,6 +169,8 @@ class GranularParams:
         for name in ("sph_substeps", "max_iterations", "max_outer", "velocity_passes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"GranularParams.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.shock_sweeps is not None and not 0 <= int(self.shock_sweeps) <= int(self.max_iterations):
+            raise ValueError(f"GranularParams.shock_sweeps must be in [0, max_iterations], got {self.shock_sweeps!r}")
         if not 0.0 < self.tolerance < 1.0:
             raise ValueError(f"GranularParams.tolerance must be in (0, 1), got {self.tolerance!r}")
 
@@ -593,7 +604,8 @@ def resolve_overlaps(
     x, act_a = _first_contact(p, x1, r, pairs, tol, gap)
     order = _sweep_order(x, pairs, up)
     x, touched_o, iters, ok = _separate(
-        x, r, im, pairs[order], tol, gap, params.max_iterations, omega=params.relaxation, walls=walls, up=up
+        x, r, im, pairs[order], tol, gap, params.max_iterations, omega=params.relaxation, walls=walls, up=up,
+        shock_sweeps=params.shock_sweeps,
     )
     touched = np.zeros(len(pairs), dtype=bool)
     touched[order] = touched_o
@@ -807,6 +819,7 @@ class GranularSolver:
                         omega=gp.relaxation,
                         walls=walls,
                         up=up,
+                        shock_sweeps=gp.shock_sweeps,
                     )
                     iters += it
                     contacts += int(touched.sum())
