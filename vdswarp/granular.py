@@ -29,9 +29,11 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
       trade-off (cube scene, 250 balls 1:10, frames 140-300): with the default the settled pile
       kept jiggling (frame-to-frame speeds 3-5 mm/s) and its centre of mass crept up 11.92 ->
       11.98 mm (+6.6e-4 J/kg); with ``shock_sweeps=0`` it rests 0.24 mm lower, its centre of mass
-      constant to 0.002 mm (-4e-5 J/kg, 0.7 mm/s). On a 150-ball pile over frames 40-100, however,
-      0 fluctuates by +-3e-5 J/kg while the default settles monotonically (-1.5e-4): the default is
-      kept until a longer study. Sweeps stop when one changes nothing: every pair is then below
+      constant to 0.002 mm (-4e-5 J/kg, 0.7 mm/s). Seeds 1 and 2 of the same scene: -7.3e-4 /
+      +4.2e-4 J/kg with the default, -5.4e-4 / +1.6e-4 with 0 (piles 0.1-0.3 mm lower, runs up to
+      ~2x slower: more sweeps); on a 150-ball pile over frames 40-100, 0 fluctuates by +-3e-5
+      J/kg while the default settles monotonically (-1.5e-4). Neither removes the creep of some
+      seeds: the default is kept. Sweeps stop when one changes nothing: every pair is then below
       ``tolerance * r_min / 2`` at float32 positions (the device's precision);
    c. *velocities* (``contact_impulses_gauss_seidel``): for every pair that was in contact the
       relative velocity is reflected about the contact normal with restitution ``e`` and Coulomb
