@@ -144,14 +144,18 @@ class Box(_Container):
     def first_lowest(self, r):
         return np.full(3, r)
 
+    def _cubic_axes(self, r) -> list[int]:
+        """Sites per axis of the simple cubic lattice of spacing 2r: floor(L / 2r)."""
+        return [int(math.floor(L / (2 * r) * (1 + 1e-12))) for L in self.hi]
+
     def cubic_count(self, r) -> int:
         """Sites of :meth:`cubic_sites` (without building them)."""
-        return math.prod(int(math.floor(L / (2 * r) * (1 + 1e-12))) for L in self.hi)
+        return math.prod(self._cubic_axes(r))
 
     def cubic_sites(self, r):
         """Centres (k, 3) of the simple cubic lattice of spacing 2r from the corner at the origin,
-        lowest (z, y, x) first: floor(L / 2r) sites per axis."""
-        n = [int(math.floor(L / (2 * r) * (1 + 1e-12))) for L in self.hi]
+        lowest (z, y, x) first."""
+        n = self._cubic_axes(r)
         z, y, x = np.meshgrid(*[r + 2 * r * np.arange(k) for k in n[::-1]], indexing="ij")
         return np.column_stack([x.ravel(), y.ravel(), z.ravel()])
 
@@ -208,14 +212,11 @@ class MeshContainer(_Container):
     """
 
     def __init__(self, path, *, scale: float = 1.0):
-        from pathlib import Path
-
         from .sph import _edge_defects, load_mesh
 
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"mesh scale must be positive and finite, got {scale!r}")
-        if not Path(path).is_file():
-            raise ValueError(f"{path}: no such mesh file")
+        # closedness checked here, not by load_mesh, for a message about packing
         self.mesh = load_mesh(path, require_closed=False, scale=scale)
         boundary, nonmanifold = _edge_defects(np.asarray(self.mesh.faces))
         if boundary or nonmanifold:
@@ -718,8 +719,7 @@ def _pack_lowest_best(container, r, progress, max_balls):
 
     Returns (centres (n, 3), per-chunk counts)."""
     C, rows = _pack_lowest(container, r, progress, max_balls)
-    capped = max_balls is not None and len(C) >= max_balls  # the lattice cannot do better then
-    if isinstance(container, Box) and not capped:
+    if isinstance(container, Box) and len(C) < max_balls:  # capped: the lattice cannot do better
         k = container.cubic_count(r)  # counted first: the lattice is built only when it may win
         if len(C) <= k <= _CUBIC_MAX and k > 1:
             G = container.cubic_sites(r)
@@ -1024,9 +1024,9 @@ def _cylinder_wall_candidates(container, C, Rr, E, F, S, rmin, n_az=4):
     (edges ``E``), 2 balls + a plane (faces ``F``), a ball (``S``) + a plane + a meridian half-plane
     (a one-parameter family otherwise: without it a lone ball -- the first, inscribed one -- has no
     candidate; near the axis, within R/4, the ends of the real t interval are searched too), 2 balls
-    near the axis + a meridian (a stack on the axis of a narrow cylinder: the
-    gaps beside it are rings, with no third ball to fix a point), and a ball + floor + top when those fix t = H/2 (a circle of the ball at
-    distance r_b + H/2 in the mid-plane, cut by the ring rho = R - H/2).
+    near the axis + a meridian (a stack on the axis of a narrow cylinder: the gaps beside it are
+    rings, with no third ball to fix a point), and a ball + floor + top when those fix t = H/2 (a
+    circle of the ball at distance r_b + H/2 in the mid-plane, cut by the ring rho = R - H/2).
 
     Returns a list of centre arrays (k, 3)."""
     R, planes = container.cyl_radius, container.planes
@@ -1482,11 +1482,8 @@ def pack(
         raise ValueError(_no_ball_message(container, rmin, algorithm))
     secs = time.perf_counter() - t0
     vol = float((4.0 / 3.0) * np.pi * (Rr**3).sum())
-    if len(Rr):
-        lo, hi = float(Rr.min()), float(Rr.max())
-        counts, edges = np.histogram(Rr, bins=histogram_bins if hi > lo else 1, range=(lo, hi if hi > lo else lo + 1e-12))
-    else:
-        counts, edges = np.zeros(0, dtype=int), np.zeros(1)
+    lo, hi = float(Rr.min()), float(Rr.max())  # at least one ball (checked above)
+    counts, edges = np.histogram(Rr, bins=histogram_bins if hi > lo else 1, range=(lo, hi if hi > lo else lo + 1e-12))
     stats = {
         "container": container.describe(),
         "algorithm": algorithm,
