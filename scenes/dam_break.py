@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vdswarp._progress import CountLines
 from vdswarp.io import atomic_path, atomic_write, check_output_path
 from vdswarp.scenes._common import (
     SceneArgumentParser,
@@ -110,27 +111,6 @@ def tank_mesh(model):
     ])
     # fmt: on
     return v, f
-
-
-class _Progress:
-    """Progress on stderr: ``\\r``-updated on a terminal, else about ten full lines; nothing if quiet."""
-
-    def __init__(self, total: int, quiet: bool):
-        self.total, self.quiet = total, quiet
-        self.tty = sys.stderr.isatty()
-        self.every = max(1, total // 10)
-
-    def update(self, done: int, line: str) -> None:
-        if self.quiet:
-            return
-        if self.tty:
-            print("\r" + line, end="", file=sys.stderr, flush=True)
-        elif done == self.total or done % self.every == 0:
-            print(line, file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        if not self.quiet and self.tty:
-            print(file=sys.stderr)
 
 
 def _output_kind(out) -> str | None:
@@ -221,7 +201,7 @@ def run(args) -> dict:
                 f"{substeps} substeps/frame, device {model.device}",
                 file=sys.stderr,
             )
-        prog = _Progress(args.num_frames, args.quiet)
+        prog = CountLines(args.num_frames, args.quiet)
         t0 = time.perf_counter()
         for f in range(1, args.num_frames + 1):
             for _ in range(substeps):
@@ -238,7 +218,7 @@ def run(args) -> dict:
                 el = time.perf_counter() - t0
                 rate = f * substeps * n / el if el > 0 else 0.0
                 eta = el / f * (args.num_frames - f)
-                prog.update(
+                prog.show(
                     f,
                     f"frame {f}/{args.num_frames}  T = {ts[-1] * math.sqrt(2 * G / a):5.2f}  "
                     f"Z = {xf[-1] / a:5.2f}  {rate:,.0f} ball-steps/s  ETA {eta:5.1f} s",

@@ -234,9 +234,9 @@ def test_dam_break_progress_on_a_terminal(monkeypatch, capsys):
 
     def run(tty):
         monkeypatch.setattr(sys.stderr, "isatty", lambda: tty, raising=False)
-        prog = mod._Progress(40, quiet=False)
+        prog = mod.CountLines(40, quiet=False)
         for f in range(1, 41):
-            prog.update(f, f"frame {f}/40")
+            prog.show(f, f"frame {f}/40")
         prog.close()
         return capsys.readouterr().err
 

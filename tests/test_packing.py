@@ -502,7 +502,10 @@ def test_mesh_error_texts(tmp_path, capsys):
     assert "repair" in str(e.value) and "two-sided" not in str(e.value)
 
 
-def test_progress_line_clears_the_previous_one(capsys):
+def test_progress_line_clears_the_previous_one(capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)  # rewritten in place
     p = packing._Progress(False, "dense")
     p("a long message " * 4, force=True)
     p("short", force=True)

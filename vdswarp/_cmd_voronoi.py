@@ -32,35 +32,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-class _ProgressLine:
-    """Progress of a long build on stderr: from 1 s on, at most once a second, rewritten in place
-    on a terminal (full lines every 5 s otherwise)."""
-
-    def __init__(self):
-        import sys
-
-        self.err = sys.stderr
-        self.tty = self.err.isatty()
-        self.t0 = self.last = time.perf_counter()
-        self.width = 0
-
-    def __call__(self, msg: str) -> None:
-        now = time.perf_counter()
-        if now - self.t0 < 1.0 or now - self.last < (1.0 if self.tty else 5.0):
-            return
-        self.last = now
-        line = f"[voronoi] {now - self.t0:6.1f} s  {msg}"
-        if self.tty:
-            print(f"\r{line:<{self.width}}", end="", file=self.err, flush=True)
-            self.width = max(self.width, len(line))
-        else:
-            print(line, file=self.err, flush=True)
-
-    def close(self) -> None:
-        if self.tty and self.width:
-            print(file=self.err)
-
-
 def random_balls(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """n random balls: radii uniform in [0.5, 1.5], centres uniform in a cube with 0.125 balls per unit volume."""
     rng = np.random.default_rng(seed)
@@ -80,14 +51,12 @@ def vertices_text(d) -> str:
 
 
 def run(args) -> int:
+    from ._progress import TimedLines
     from .cli import UserError
     from .io import atomic_path, atomic_write, check_output_path, read_balls
 
     outs = [("--vertices", args.vertices), ("--neighbors", args.neighbors), ("--output", args.output)]
-    for flag, path in outs:
-        if path:
-            check_output_path(path, flag)
-    given = [str(check_output_path(p).resolve()) for _, p in outs if p]
+    given = [str(check_output_path(p, flag).resolve()) for flag, p in outs if p]
     if len(set(given)) < len(given):
         raise UserError("--vertices, --neighbors and --output must name different files")
 
@@ -106,10 +75,11 @@ def run(args) -> int:
     from . import voronoi
 
     t0 = time.perf_counter()
-    printer = None if args.quiet else _ProgressLine()
-    d = voronoi.build(centers, radii, device=args.device, threads=args.threads, progress=printer)
-    if printer is not None:
-        printer.close()
+    # a long build shows its rounds (from 1 s on)
+    lines = TimedLines(args.quiet, delay=1.0)
+    d = voronoi.build(centers, radii, device=args.device, threads=args.threads,
+                      progress=lambda msg: lines.show(f"[voronoi] {lines.elapsed():6.1f} s  {msg}"))
+    lines.close()
     seconds = time.perf_counter() - t0
     if args.vertices:
         atomic_write(args.vertices, vertices_text(d))

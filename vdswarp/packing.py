@@ -68,7 +68,6 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -76,8 +75,8 @@ from typing import Literal
 import numpy as np
 import warp as wp
 
-from . import _warp
-from . import voronoi
+from . import _warp, voronoi
+from ._progress import TimedLines
 
 _warp.init()
 from .kernels import packing as KP  # noqa: E402
@@ -572,26 +571,18 @@ class PackResult:
     stats: dict = field(default_factory=dict)
 
 
-class _Progress:
-    """A progress line on stderr, rewritten in place at most once a second (padded with blanks
-    over the rest of the previous, longer line)."""
+class _Progress(TimedLines):
+    """``[pack LABEL] seconds  message`` lines (:class:`vdswarp._progress.TimedLines`)."""
 
     def __init__(self, quiet, label):
-        self.quiet, self.label, self.t0, self.last = quiet, label, time.perf_counter(), time.perf_counter()
-        self.width = 0
+        super().__init__(quiet)
+        self.label = label
 
     def __call__(self, msg, force=False):
-        now = time.perf_counter()
-        if self.quiet or (not force and now - self.last < 1.0):
-            return
-        self.last = now
-        line = f"[pack {self.label}] {now - self.t0:7.1f} s  {msg}"
-        print(f"\r{line:<{self.width}}", end="", file=sys.stderr, flush=True)
-        self.width = max(self.width, len(line))
+        self.show(f"[pack {self.label}] {self.elapsed():7.1f} s  {msg}", force)
 
     def done(self):
-        if not self.quiet and time.perf_counter() - self.t0 > 1.0:
-            print(file=sys.stderr)
+        self.close()
 
 
 def _diagram(prev, centers, radii, n_old):

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._progress import CountLines
 from ..granular import GranularParams, GranularSolver, PhaseTimers, kinetic_energy
 from ..io import atomic_path, atomic_write, check_output_path
 from ..sph import SPHModel, SPHState
@@ -196,11 +197,12 @@ def _scene_args_key(args) -> dict:
     return {k: v for k, v in sorted(vars(args).items()) if k not in skip and not callable(v)}
 
 
-class _Progress:
+class _Progress(CountLines):
+    """A frame bar with rate and ETA (:class:`vdswarp._progress.CountLines`)."""
+
     def __init__(self, total: int, quiet: bool, start: int = 0):
-        self.total, self.quiet, self.start = total, quiet, start
+        super().__init__(total, quiet, start)
         self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
 
     def update(self, done: int, extra: str = "") -> None:
         if self.quiet:
@@ -212,15 +214,7 @@ class _Progress:
         w = 28
         fill = int(w * done / max(self.total, 1))
         bar = "#" * fill + "-" * (w - fill)
-        line = f"[{bar}] {done}/{self.total} frames  {rate:5.2f} frames/s  ETA {eta:6.1f} s  {extra}"
-        if self.tty:
-            print("\r" + line, end="", file=sys.stderr, flush=True)
-        elif done == self.total or k % max(1, self.total // 10) == 0:
-            print(line, file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        if not self.quiet and self.tty:
-            print(file=sys.stderr)
+        self.show(done, f"[{bar}] {done}/{self.total} frames  {rate:5.2f} frames/s  ETA {eta:6.1f} s  {extra}")
 
 
 def run_scene(build, args, name: str) -> RunResult:
