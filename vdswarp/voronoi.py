@@ -66,7 +66,7 @@ in the (t, mu) plane -- no ball's linear form negative at a corner confirms it w
 ``hull_clear`` -- else in one certified segment);
 what fails, and every half-edge of a vertex met anew, is traced as in a build, and so are the
 seeds of all balls that do not land on a confirmed edge. The result is that
-of ``build``; the cost is ~0.75 x a build when every ball moves by up to 0.05 x its radius. Where
+of ``build``; the cost is ~0.7 x a build when every ball moves by up to 0.05 x its radius. Where
 the old or the new diagram has a degenerate vertex, ``update`` is a ``build`` (which quadruples of
 a degenerate sphere the tracing reaches, and so its edges, can depend on the order of the work);
 so it is where the motion would leave few old vertices (their generators moved apart,
@@ -491,8 +491,9 @@ def _resolve_threads(threads, device: str) -> int:
 
 
 class _Builder:
-    def __init__(self, centers, radii, device, active=None, threads=1):
+    def __init__(self, centers, radii, device, active=None, threads=1, progress=None):
         self.threads = threads
+        self.progress = progress  # callable(str) or None (see build)
         self.c = centers
         self.r = radii
         self.n = len(radii)
@@ -629,8 +630,7 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
     threads = _resolve_threads(threads, device)
     # work on the balls sorted along the grid (cache locality), report in the caller's order
     perm = _spatial_order(c)
-    b = _Builder(c[perm], r[perm], device, threads=threads)
-    b.progress = progress
+    b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress)
     seed_pairs, triples, p, t = b.seeds()
     identity = bool((perm == np.arange(n)).all())
     d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
@@ -814,8 +814,8 @@ def _trace_all(
 
     ``prior`` = (quads, p, t, queued (m, 4) bool[, root]): vertices known to be in the diagram,
     with the half-edges that need no tracing marked queued; with ``root`` (the root key of
-    :meth:`_Builder.canonical`) they are canonical already (sorted quadruples, solved spheres). ``kept_edges`` = rows (triple, i, j,
-    dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
+    :meth:`_Builder.canonical`) they are canonical already (sorted quadruples, solved spheres).
+    ``kept_edges`` = rows (triple, i, j, dir) in prior order, known edges. With ``first_new`` (insertion), every kept half-edge whose
     triple gains a vertex with a new ball is traced again and its old edges are dropped.
     ``pretraced`` = (rows, slots, triples, e, p, t, flags): traces of prior half-edges already done
     (by the caller; those half-edges must be queued). ``hints`` = (rows, slots, p (h, 3), t (h,)):
@@ -959,14 +959,13 @@ def _trace_all(
 
 def _report_progress(b: _Builder, rounds: int, nv: int, t_start: float) -> None:
     """One progress line for ``b.progress`` (see :func:`build`)."""
-    report = getattr(b, "progress", None)
-    if report is None:
+    if b.progress is None:
         return
     el = time.perf_counter() - t_start
     est = max(6.2 * int((b.hidden_by < 0).sum()), nv, 1)
     rate = nv / el if el > 0 else 0.0
     eta = (est - nv) / rate if rate > 0 else float("inf")
-    report(f"round {rounds}: {nv:,} vertices (~{100.0 * nv / est:.0f}% of ~{est:,.0f} expected), "
+    b.progress(f"round {rounds}: {nv:,} vertices (~{100.0 * nv / est:.0f}% of ~{est:,.0f} expected), "
            f"{rate:,.0f} vertices/s, ETA ~{eta:.0f} s")
 
 
@@ -1376,8 +1375,8 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
        Otherwise the trace is an ordinary one (its hit is a new vertex or another known one).
     3. Every other half-edge (of a failed edge, to infinity, of a vertex met anew) is traced as in
        ``build`` (an old edge to infinity with the tail test from its first climbing segment on,
-       ``early_tail`` in ``trace_edge``); every ball is seeded as in a build (seeds find the vertex-less closed and
-       infinite edges), except that a seed on the triple of a confirmed edge is not traced, and
+       ``early_tail`` in ``trace_edge``); every ball is seeded as in a build (seeds find the
+       vertex-less closed and infinite edges), except that a seed on the triple of a confirmed edge is not traced, and
        the walk at infinity runs.
     """
     r = d.radii if new_radii is None else new_radii
@@ -1426,6 +1425,15 @@ def _mostly_changed(d: Diagram, c: np.ndarray, r: np.ndarray, keep_min: float = 
     rel = np.linalg.norm(dc - dc.mean(axis=1, keepdims=True), axis=2).max(axis=1)
     scale = np.abs(d.vertex_radii[::step]) + r[q].min(axis=1)
     return bool(np.count_nonzero(rel <= 0.3 * scale) < keep_min * len(q))
+
+
+def _in_sorted(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Mask of ``keys`` found in ``sorted_keys`` (ascending): one search, cheaper than np.isin,
+    which sorts both."""
+    if len(sorted_keys) == 0:
+        return np.zeros(len(keys), dtype=bool)
+    i = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    return sorted_keys[i] == keys
 
 
 def _left_out(quads: np.ndarray, triples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1495,10 +1503,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort):
     # seeds of every ball, as in a build (they are what finds vertex-less closed and infinite
     # edges); a seed on the triple of a confirmed edge would only find known vertices: not traced
     seed_pairs, st, sp, stt = b.seeds()
-    known = np.sort(_triple_key(tri[same_end], n))
-    sk = _triple_key(st, n)
-    need = known[np.minimum(np.searchsorted(known, sk), max(len(known) - 1, 0))] != sk if len(known) else \
-        np.ones(len(sk), dtype=bool)
+    need = ~_in_sorted(np.sort(_triple_key(tri[same_end], n)), _triple_key(st, n))
     st, sp, stt = st[need], sp[need], stt[need]
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint, and
     # an old edge to infinity from a kept vertex is expected to be one again (hint t = -inf: its
