@@ -905,25 +905,16 @@ def offer_roots(
     # through as the arc's end (an edge from a vertex back to itself)
     skip_w = int(-1)
     if e == excl:
-        d_w0 = F64_INF
-        d_w1 = F64_INF
+        near = F64_INF
         for w in range(2):
             if roots[2 * w] == F64_INF:
                 continue
             dw = dir * (trisector_param(tri, roots[2 * w], roots[2 * w + 1]) - s0)
             if tri.kind == TRI_ELLIPSE:
                 dw = dw - full * wp.floor(dw / full + wp.float64(0.5))
-            if w == 0:
-                d_w0 = wp.abs(dw)
-            else:
-                d_w1 = wp.abs(dw)
-        w_near = 0
-        d_near = d_w0
-        if d_w1 < d_w0:
-            w_near = 1
-            d_near = d_w1
-        if d_near < F64_INF:
-            skip_w = w_near
+            if wp.abs(dw) < near:
+                near = wp.abs(dw)
+                skip_w = w
     for w in range(2):
         tr = roots[2 * w]
         if tr == F64_INF:
@@ -1227,8 +1218,9 @@ def trace_edge(
               ck1 = wp.min(k1, kb * 4 + 3)
               blo = g.lower + wp.vec3d(wp.float64(ci0) * g.h, wp.float64(cj0) * g.h, wp.float64(ck0) * g.h)
               bhi = g.lower + wp.vec3d(wp.float64(ci1 + 1) * g.h, wp.float64(cj1 + 1) * g.h, wp.float64(ck1 + 1) * g.h)
-              if not wedge and not cell_near(blo, bhi, SU, rmax):
-                  continue  # every piece ball lies in SU: no bit 1 here, and no tail
+              if not wedge:  # (nested: Warp would evaluate cell_near in "not wedge and ...")
+                  if not cell_near(blo, bhi, SU, rmax):
+                      continue  # every piece ball lies in SU: no bit 1 here, and no tail
               bb = region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
                                M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
               if bb != 0 and use_bb:
@@ -1243,8 +1235,9 @@ def trace_edge(
                   for ii in range(ci0, ci1 + 1):
                     clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
                     chi = clo + wp.vec3d(g.h, g.h, g.h)
-                    if not wedge and not cell_near(clo, chi, SU, rmax):
-                        continue
+                    if not wedge:
+                        if not cell_near(clo, chi, SU, rmax):
+                            continue
                     cell = (kk * g.ny + jj) * g.nx + ii
                     bits = int(1)
                     if use_bb:
@@ -1924,7 +1917,8 @@ def canonicalize_vertices(
 ):
     """Sort each quadruple and recompute its tangent sphere from one canonical system, so that a
     vertex found along different edges has bitwise-identical coordinates; root_out is 0 for the
-    root of smaller t (equal t to 1e-9: lower along ROOT_AXIS) of the canonical system, else 1 (-1: none). The root
+    root of smaller t (equal t to 1e-9: lower along ROOT_AXIS) of the canonical system, else 1
+    (-1: none). The root
     nearest the given sphere is taken, and only within ``jump_tol`` x (scale + |t|) of it: a polish
     (1e-6) for traced vertices, a re-solve (larger) for the vertices of moved balls."""
     i = wp.tid()
