@@ -48,7 +48,7 @@ class Boundaries:
 
     planes: half-spaces ``n . x >= d`` as ``vec4(n, d)`` with unit ``n`` (allowed side), shape (k,).
     rest_speed: resting-contact threshold [m/s]: a ball approaching a wall slower than this gets
-    restitution 0 (set per step by the solver, ``2 |g| dt``; 0 disables it).
+    restitution 0 (set per step by the SPH solver to ``resting_factor |g| dt``; 0 disables it).
     """
 
     planes: wp.array(dtype=wp.vec4)

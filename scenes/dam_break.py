@@ -41,6 +41,7 @@ from vdswarp.scenes._common import (
     positive_float,
     positive_int,
 )
+from vdswarp.scenes._shapes import box_mesh
 from vdswarp.sph import WATER, SPHModel, SPHSolver, lattice_block
 from vdswarp.usd import SUFFIXES as USD_SUFFIXES
 
@@ -93,24 +94,6 @@ def check_invariants(model, state, *, tol: float = 1e-6) -> None:
     bad = ((x < lo + r - tol) | (x > hi - r + tol)).any(axis=1)
     if bad.any():
         raise AssertionError(f"{int(bad.sum())} balls outside the tank, e.g. ball {int(np.argmax(bad))}")
-
-
-def tank_mesh(model):
-    """(vertices (8, 3) [m], faces (12, 3)) of the tank box, a closed outward triangle mesh."""
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in model.box)
-    v = np.array([[(hi if (k >> a) & 1 else lo)[a] for a in range(3)] for k in range(8)])
-    # two triangles per face, counter-clockwise seen from outside (vertex k: bit a set = hi in axis a)
-    # fmt: off
-    f = np.array([
-        [0, 2, 3], [0, 3, 1],  # z = lo
-        [4, 5, 7], [4, 7, 6],  # z = hi
-        [0, 1, 5], [0, 5, 4],  # y = lo
-        [2, 6, 7], [2, 7, 3],  # y = hi
-        [0, 4, 6], [0, 6, 2],  # x = lo
-        [1, 3, 7], [1, 7, 5],  # x = hi
-    ])
-    # fmt: on
-    return v, f
 
 
 def _output_kind(out) -> str | None:
@@ -191,7 +174,8 @@ def run(args) -> dict:
     try:
         if kind == "usd":
             writer = UsdWriter(args.output, fps=1.0 / args.frame_dt, kind="sph")
-            writer.add_mesh("tank", *tank_mesh(model))
+            tank = box_mesh(*model.box)  # closed, outward triangles
+            writer.add_mesh("tank", tank.vertices, tank.faces)
             writer.write_frame(
                 0, state.positions.numpy(), radii, velocities=state.velocities.numpy(), ids=ids
             )

@@ -140,8 +140,9 @@ class GranularParams:
         contacts: where contact candidates come from: ``"diagram"`` (the Voronoi diagram, the
             thesis's method) or ``"grid"`` (a Warp hash grid of pairs within reach of each other, a
             cross-check and a fallback).
-        resting_factor: resting-contact threshold in units of ``|g| dt``: ball-ball contacts
-            approaching slower than ``resting_factor |g| dt`` get restitution 0 (module docstring).
+        resting_factor: resting-contact threshold of the contact solve: a contact (ball-ball, or a
+            ball and a wall) approaching slower than ``resting_factor |a| dt`` gets restitution 0,
+            ``a`` the ball's SPH-plus-gravity acceleration (module docstring).
     """
 
     restitution: float = 0.3
@@ -153,7 +154,7 @@ class GranularParams:
     max_outer: int = 8
     velocity_passes: int = 8
     diagram_device: str = "cpu"
-    diagram_update: bool = True  # Diagram.update: exact (equals build), ~0.75 x its cost
+    diagram_update: bool = True  # Diagram.update: exact (equals build), ~0.7 x its cost
     contacts: Literal["diagram", "grid"] = "diagram"
     gap: float = 1e-4
     relaxation: float = 1.0

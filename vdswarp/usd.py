@@ -21,7 +21,8 @@ start/end time codes = first/last frame written):
   points poorly; the Points prim is then made invisible.
 
 The parts folder is replaced when it holds only a previous run's streams (an interrupted run);
-anything else there is an error, never deleted. A writer can be checkpointed (:meth:`UsdWriter.checkpoint` gives the stream sizes) and reopened
+anything else there is an error, never deleted. A writer can be checkpointed
+(:meth:`UsdWriter.checkpoint` gives the stream sizes) and reopened
 with :meth:`UsdWriter.resume`, which truncates the streams to the checkpoint, so a resumed run
 writes the same file as an uninterrupted one.
 """
