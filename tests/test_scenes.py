@@ -177,3 +177,20 @@ def test_every_container_is_in_the_usd(name, prims, tmp_path):
     stage = Usd.Stage.Open(str(tmp_path / f"{name}.usd"))
     meshes = {p.GetName() for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
     assert prims <= meshes, meshes
+
+
+@pytest.mark.parametrize(("name", "drawn"), [("cup", ["cup"]), ("bunny", ["bunny"]), ("plane", [])])
+def test_preview_draws_only_the_container(name, drawn, tmp_path, monkeypatch):
+    """The catch box around the cup (and the bunny's box) is in the USD, but drawn in the preview it
+    hid the container (the ray-caster blends one transparent layer)."""
+    import importlib
+
+    from vdswarp import preview
+
+    mod = importlib.import_module(f"vdswarp.scenes.{name}")
+    sc = mod.build(_args(mod, tmp_path, name))
+    seen = {}
+    monkeypatch.setattr(preview, "render", lambda x, r, path, meshes=(), **kw: seen.setdefault("m", meshes))
+    preview.render_scene(sc, tmp_path / "p.png")
+    assert [id(m) for m in seen["m"]] == [id(sc.meshes[k]) for k in drawn]
+    assert len(sc.meshes) > len(drawn)
