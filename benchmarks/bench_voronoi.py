@@ -7,6 +7,7 @@ the ball sets in ../shared/data/balls, plus the cost of ``update`` after a small
     python benchmarks/bench_voronoi.py                      # 1k, 10k, 100k + proteins, CPU
     python benchmarks/bench_voronoi.py --sizes 1000000 --device cuda:0 --no-files
     python benchmarks/bench_voronoi.py --sizes --no-files --update-sizes 10000 100000 --breakdown
+    python benchmarks/bench_voronoi.py --sizes --no-files --no-update --degenerate
 
 ``--breakdown``: for the update cases, the seconds spent in each Warp kernel during ``update``
 (wall time of its launches) and the rest (numpy and Python).
@@ -40,6 +41,14 @@ def one_case(spec: str, device: str, repeat: int, threads: int = 1, breakdown: b
         c, r = random_balls(int(spec.split(":")[1]), seed=0)
     elif spec.startswith("update:"):
         c, r = random_balls(int(spec.split(":")[1]), seed=0)
+    elif spec.startswith("grid:"):  # M x M equal balls on a flat square grid (z = 0)
+        m = int(spec.split(":")[1])
+        g = np.stack(np.meshgrid(np.arange(m), np.arange(m)), -1).reshape(-1, 2).astype(float)
+        c, r = np.column_stack([g, np.zeros(len(g))]), np.full(len(g), 0.3)
+    elif spec.startswith("circle:"):  # N equal balls on one circle (z = 0)
+        k = int(spec.split(":")[1])
+        th = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+        c, r = np.column_stack([3.0 * np.cos(th), 3.0 * np.sin(th), np.zeros(k)]), np.full(k, 0.05)
     else:
         c, r = read_balls(spec)
     voronoi.build(c[:64], r[:64], device=device, threads=threads)  # compile / load kernels
@@ -93,6 +102,9 @@ def main() -> int:
                     help="random set sizes for the update case (moves of up to 0.05 r)")
     ap.add_argument("--breakdown", action="store_true", help="kernel seconds of each update")
     ap.add_argument("--json", help="also write the rows as JSON here")
+    ap.add_argument("--degenerate", action="store_true",
+                    help="also the slow degenerate sets: grids of 20x20 and 30x30 equal balls on a plane, "
+                         "100 and 200 equal balls on one circle")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case:
@@ -103,6 +115,8 @@ def main() -> int:
         cases += [str(p) for p in sorted(BALLS.glob("*.xyzr"))]
     if not a.no_update:
         cases += [f"update:{n}" for n in a.update_sizes]
+    if a.degenerate:
+        cases += ["grid:20", "grid:30", "circle:100", "circle:200"]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     rows = []
     print(f"device {a.device}, {a.threads} thread(s); one process per case (peak RSS of that process)")
