@@ -26,7 +26,9 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
       first ``GranularParams.shock_sweeps`` sweeps (default ``max_iterations // 2``) use shock
       propagation (of two balls the lower one holds still, so a resting heap is lifted in one
       sweep instead of being squeezed into the floor), then inverse-mass weights. Measured
-      trade-off (cube scene, 250 balls 1:10, frames 140-300): with the default the settled pile
+      trade-off (one-off runs of ``python scenes/cube.py --num-frames 300 --seed S`` with the
+      parameter set, energy and centre of mass read back from the USD; 250 balls 1:10, frames
+      140-300): with the default the settled pile
       kept jiggling (frame-to-frame speeds 3-5 mm/s) and its centre of mass crept up 11.92 ->
       11.98 mm (+6.6e-4 J/kg); with ``shock_sweeps=0`` it rests 0.24 mm lower, its centre of mass
       constant to 0.002 mm (-4e-5 J/kg, 0.7 mm/s). Seeds 1 and 2 of the same scene: -7.3e-4 /
