@@ -859,9 +859,9 @@ def arc_candidate(
     E: wp.vec3d, re: wp.float64, A: wp.vec3d, B: wp.vec3d, C: wp.vec3d, ra: wp.float64, rb: wp.float64,
     rc: wp.float64, tcap: wp.float64, S0: wp.vec4d, S1: wp.vec4d, S2: wp.vec4d, S3: wp.vec4d,
     big0: bool, big1: bool, big2: bool, big3: bool, M0: wp.mat44d, M1: wp.mat44d, M2: wp.mat44d,
-    M3: wp.mat44d, D0: wp.vec4d, D1: wp.vec4d, D2: wp.vec4d, D3: wp.vec4d,
+    M3: wp.mat44d, D0: wp.vec4d, D1: wp.vec4d, D2: wp.vec4d, D3: wp.vec4d, kmax: int,
 ) -> bool:
-    """Can ball (E, re) enter a sphere of the segment's pieces? (see :func:`trace_edge`)"""
+    """Can ball (E, re) enter a sphere of the segment's pieces 0..kmax? (see :func:`trace_edge`)"""
     two = wp.float64(2.0)
     # nested ifs: Warp evaluates every operand of and/or
     dA = E - A
@@ -878,10 +878,16 @@ def arc_candidate(
         return False
     if piece_ball(S0, big0, M0, D0, E, re):
         return True
+    if kmax < 1:
+        return False
     if piece_ball(S1, big1, M1, D1, E, re):
         return True
+    if kmax < 2:
+        return False
     if piece_ball(S2, big2, M2, D2, E, re):
         return True
+    if kmax < 3:
+        return False
     return piece_ball(S3, big3, M3, D3, E, re)
 
 
@@ -1207,6 +1213,15 @@ def trace_edge(
         if i1 < i0:
             bi1 = bi0 - 1
         apex = wp.vec4d(Papex[0], Papex[1], Papex[2], t_end)
+        # a root found in this segment, in piece kmax: a ball that enters no piece up to kmax (a
+        # margin past the root) cannot come first, nor be a second root within the degenerate
+        # window, nor enter the tail first (past D, except for rtail) -- it is not solved
+        kmax = int(3)
+        root_in = bool(False)
+        early_end = rs.best + wp.float64(4.0) * eps_s * sc
+        if early_end < D:
+            root_in = True
+            kmax = wp.clamp(int(wp.floor((early_end - D_lo) / (wp.float64(0.25) * sgl))), 0, 3)
         for kb in range(bk0, bk1 + 1):
           for jb in range(bj0, bj1 + 1):
             for ib in range(bi0, bi1 + 1):
@@ -1264,7 +1279,11 @@ def trace_edge(
                         cand = False
                         if in_arc and in_ball(SU, E, re):
                             cand = arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
-                                                 big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3)
+                                                 big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
+                                                 kmax)
+                        if root_in:
+                            if not rtail:
+                                in_tail = False  # the tail lies past D (rtail: its wedge covers [0, D])
                         if not cand and in_tail:
                             dP = E - Papex
                             cand = (wp.dot(dP, dP) < (re + t_end) * (re + t_end)
@@ -1275,6 +1294,10 @@ def trace_edge(
                         if not cand:
                             continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
+                        early_end = rs.best + wp.float64(4.0) * eps_s * sc
+                        if early_end < D:
+                            root_in = True
+                            kmax = wp.clamp(int(wp.floor((early_end - D_lo) / (wp.float64(0.25) * sgl))), 0, 3)
         res.nsolve = rs.nsolve
         if verify:
             # no other ball up to (a little past) the expected end, and the arc stays below the
