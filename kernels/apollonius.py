@@ -71,7 +71,8 @@ class BallGrid:
     """Uniform grid over the ball centres, cell lists in CSR form.
 
     ``cell_start`` has ``nx*ny*nz + 1`` entries; balls of cell c are
-    ``cell_balls[cell_start[c]:cell_start[c+1]]``. ``cell_lo/cell_hi[c]``: the bounding box of
+    ``cell_balls[cell_start[c]:cell_start[c+1]]``, and ``cell_spheres`` holds their (centre, radius)
+    in the same slots (one contiguous load per ball in the hot loops). ``cell_lo/cell_hi[c]``: the bounding box of
     those balls (centres +- radii; lo > hi for an empty cell); ``block_lo/block_hi`` the same for
     the blocks of 4 x 4 x 4 cells (block (ib, jb, kb) at ``(kb * nby + jb) * nbx + ib``, nbx =
     ceil(nx / 4)). The distance from a point to a cell's ball box bounds the distance to each of
@@ -86,6 +87,7 @@ class BallGrid:
     nz: int
     cell_start: wp.array(dtype=int)
     cell_balls: wp.array(dtype=int)
+    cell_spheres: wp.array(dtype=wp.vec4d)
     cell_lo: wp.array(dtype=wp.vec3d)
     cell_hi: wp.array(dtype=wp.vec3d)
     block_lo: wp.array(dtype=wp.vec3d)
@@ -1267,6 +1269,14 @@ def trace_edge(
                     in_arc = (bits & 1) != 0
                     in_tail = (bits & 2) != 0
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        # the ball's sphere first (one contiguous load): most balls of a cell are
+                        # out of the union ball SU, and only those in it need their index
+                        sph = g.cell_spheres[q]
+                        E = wp.vec3d(sph[0], sph[1], sph[2])
+                        re = sph[3]
+                        if not in_tail:
+                            if not in_ball(SU, E, re):
+                                continue
                         e = g.cell_balls[q]
                         if e == a or e == b or e == c:
                             continue
@@ -1274,8 +1284,6 @@ def trace_edge(
                             continue
                         if active[e] == 0:
                             continue
-                        E = centers[e]
-                        re = radii[e]
                         cand = False
                         if in_arc and in_ball(SU, E, re):
                             cand = arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
@@ -1460,13 +1468,13 @@ def find_nearest(
                 for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
-                        j = g.cell_balls[q]
-                        if j == i or active[j] == 0:
-                            continue
-                        gp = wp.length(centers[j] - P) - ri - radii[j]
+                        sj = g.cell_spheres[q]
+                        gp = wp.length(wp.vec3d(sj[0], sj[1], sj[2]) - P) - ri - sj[3]
                         if gp < best:
-                            best = gp
-                            bj = j
+                            j = g.cell_balls[q]
+                            if j != i and active[j] != 0:
+                                best = gp
+                                bj = j
         if bj >= 0 and best + ri + rmax <= R:
             break
         if R >= r_all:
@@ -1550,12 +1558,13 @@ def slide_face(
                 for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        sc4 = g.cell_spheres[q]
+                        C = wp.vec3d(sc4[0], sc4[1], sc4[2])
+                        rc = sc4[3]
+                        if wp.length(C - A) >= ra + rc + two * tcap:
+                            continue
                         c = g.cell_balls[q]
                         if c == i or c == j or active[c] == 0:
-                            continue
-                        C = centers[c]
-                        rc = radii[c]
-                        if wp.length(C - A) >= ra + rc + two * tcap:
                             continue
                         if wp.length(C - B) >= rb + rc + two * tcap:
                             continue
@@ -1765,11 +1774,11 @@ def hull_clear(
                     continue
                 cell = (kk * g.ny + jj) * g.nx + ii
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
-                    e = g.cell_balls[q]
-                    if e == a or e == b or e == c or e == skip0 or e == skip1 or active[e] == 0:
-                        continue
-                    if corner_in(M, Dl, centers[e], radii[e]):
-                        return False
+                    se = g.cell_spheres[q]
+                    if corner_in(M, Dl, wp.vec3d(se[0], se[1], se[2]), se[3]):
+                        e = g.cell_balls[q]
+                        if e != a and e != b and e != c and e != skip0 and e != skip1 and active[e] != 0:
+                            return False
     return True
 
 
@@ -2278,12 +2287,12 @@ def vertices_entered(
             for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
-                    e = g.cell_balls[q]
-                    if e < first_new or active[e] == 0:
-                        continue
-                    if wp.length(centers[e] - P) - radii[e] < t - tol * (rmax + wp.abs(t)):
-                        entered[v] = 1
-                        return
+                    se = g.cell_spheres[q]
+                    if wp.length(wp.vec3d(se[0], se[1], se[2]) - P) - se[3] < t - tol * (rmax + wp.abs(t)):
+                        e = g.cell_balls[q]
+                        if e >= first_new and active[e] != 0:
+                            entered[v] = 1
+                            return
 
 
 # ----------------------------------------------------------------------------------------------

@@ -115,7 +115,7 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     hi = centers.max(axis=0)
     ext = np.maximum(hi - lo, 1e-9 * (1.0 + np.abs(hi).max()))
     vol = float(np.prod(ext))
-    h = (vol * 4.0 / max(n, 1)) ** (1.0 / 3.0)
+    h = (vol * 8.0 / max(n, 1)) ** (1.0 / 3.0)
     h = max(h, float(ext.max()) / 256.0, 1e-300)
     dims = np.minimum(np.floor(ext / h).astype(np.int64) + 1, 1024)
     while int(np.prod(dims)) > 8 * n + 64:
@@ -135,10 +135,12 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     a_balls = wp.array(order.astype(np.int32), dtype=int, device=device)
     g.cell_start = a_start
     g.cell_balls = a_balls
+    a_spheres = wp.array(np.column_stack([centers[order], radii[order]]), dtype=wp.vec4d, device=device)
+    g.cell_spheres = a_spheres
     boxes = _ball_boxes(centers, radii, cell, order, counts, dims)
     g.cell_lo, g.cell_hi, g.block_lo, g.block_hi = (wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
     r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max())
-    arrays = (a_start, a_balls, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi)
+    arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi)
     return _Grid(g, arrays, float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
 
