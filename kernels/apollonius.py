@@ -1457,7 +1457,7 @@ def find_nearest(
         return
     P = centers[i]
     ri = radii[i]
-    R = ri + rmax + g.h
+    R = ri + rmax + wp.float64(0.5) * g.h  # a first guess (~ the mean centre spacing); grown until certified
     best = F64_INF
     bj = int(-1)
     for _it in range(64):

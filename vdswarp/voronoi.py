@@ -644,9 +644,13 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
 
 
 def _spatial_order(c: np.ndarray) -> np.ndarray:
-    """Order of the balls along a coarse Morton-like sweep of cells (keeps neighbours close in memory)."""
+    """Order of the balls along a coarse Morton-like sweep of cells (keeps neighbours close in memory).
+
+    Below ~30k balls the order is the caller's: the hot loops read the balls from the grid's own
+    cell-ordered copy, and the permutation and its undoing cost more than the locality saves
+    (one thread: 10k random 0.87 -> 0.85 s, 3dlb 0.90 -> 0.86, 30k even; 100k 11.8 -> 10.2 s with it)."""
     n = len(c)
-    if n < 2048:
+    if n < 32768:
         return np.arange(n)
     lo = c.min(axis=0)
     ext = np.maximum(c.max(axis=0) - lo, 1e-300)
