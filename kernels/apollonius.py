@@ -1406,11 +1406,12 @@ def mark_hidden(
     centers: wp.array(dtype=wp.vec3d),
     radii: wp.array(dtype=wp.float64),
     rmax: wp.float64,
+    rank: wp.array(dtype=int),
     hidden_by: wp.array(dtype=int),
 ):
-    """hidden_by[i] = a ball j containing ball i (|c_i - c_j| + r_i <= r_j), else -1.
-
-    Of two identical balls the one with the larger index is hidden.
+    """hidden_by[i] = the ball j of lowest ``rank`` containing ball i (|c_i - c_j| + r_i <= r_j),
+    else -1. Of two identical balls the one of higher rank is hidden. ``rank``: the caller's index
+    of each ball (the kernels may see the balls permuted; the result must not depend on that).
     """
     i = wp.tid()
     P = centers[i]
@@ -1432,9 +1433,12 @@ def mark_hidden(
                     tol = wp.float64(1.0e-12) * (rj + d)
                     if d + ri <= rj + tol:
                         # j contains i; if i also contains j they are identical: hide the later one
-                        if d + rj <= ri + tol and j > i:
+                        if d + rj <= ri + tol and rank[j] > rank[i]:
                             continue
-                        found = j
+                        if found < 0:
+                            found = j
+                        elif rank[j] < rank[found]:
+                            found = j
     hidden_by[i] = found
 
 

@@ -407,6 +407,28 @@ def test_update_in_grid_order_equals_build(monkeypatch):
     assert_same_diagram(d0.update(c2), voronoi.build(c2, r))
 
 
+def test_build_in_grid_order_equals_caller_order(monkeypatch):
+    # large sets are built in grid order (a permutation of the balls), then mapped back
+    # (edges and their directions in one order both ways: a random set, and a bed of balls on a
+    # plane, whose vertex-less infinite edges were listed last and with the permutation's sign)
+    rng = np.random.default_rng(12)
+    c, r = random_set(rng, 3000, "overlapping")
+    c[2500], r[2500] = c[7], r[7]  # identical balls: the later one (caller's order) is hidden
+    c[2600], r[2600] = c[9], 0.1 * r[9]  # inside ball 9 (and maybe others): the lowest index hides it
+    rb = rng.uniform(0.5, 1.0, 3000)
+    bed = (np.column_stack([rng.uniform(0, 60, (3000, 2)), rb]), rb)
+    for k, (c, r) in enumerate(((c, r), bed)):
+        monkeypatch.setattr(voronoi, "_BUILD_PERM_MIN", 10**9)
+        d0 = voronoi.build(c, r)
+        if k == 0:
+            assert d0.hidden_by[2500] == 7 and d0.hidden_by[7] == -1
+            inside = np.nonzero(np.linalg.norm(c - c[2600], axis=1) + r[2600] <= r)[0]
+            assert d0.hidden_by[2600] == min(set(inside) - {2600})
+        monkeypatch.setattr(voronoi, "_BUILD_PERM_MIN", 0)
+        assert not (voronoi._spatial_order(c) == np.arange(len(c))).all()  # the permuted path runs
+        assert_same_diagram(voronoi.build(c, r), d0)
+
+
 def test_update_keeps_vertexless_closed_edges():
     # a closed edge whose three balls all have vertices elsewhere is found only by a seed: update
     # seeded only balls left without a vertex and lost it (also with no motion at all)

@@ -189,7 +189,8 @@ class Diagram:
             whose both ends are -1 is an infinite edge with no vertex; a closed loop through one
             vertex has both ends equal; with two vertices the lower index comes first.
         edge_dirs: +1/-1: the edge runs from ``edge_vertices[:, 0]`` in this direction of the
-            trisector parameter of ``edge_balls`` (mu, or the ellipse angle), shape (E,).
+            trisector parameter of ``edge_balls`` (mu, or the ellipse angle), shape (E,); +1 for
+            an infinite edge with no vertex (it runs both ways).
         closed_edges: triples whose whole trisector ellipse is an edge with no vertex, (C, 3).
         neighbor_offsets, neighbor_indices: CSR neighbour lists (``neighbors(i)``), sorted.
         seconds: wall time of the build [s].
@@ -493,7 +494,9 @@ def _resolve_threads(threads, device: str) -> int:
 
 
 class _Builder:
-    def __init__(self, centers, radii, device, active=None, threads=1, progress=None):
+    def __init__(self, centers, radii, device, active=None, threads=1, progress=None, rank=None):
+        """``rank``: the caller's index of each ball when ``centers`` are permuted (None: the
+        identity); it decides which ball hides which, so that the diagram does not depend on it."""
         self.threads = threads
         self.progress = progress  # callable(str) or None (see build)
         self.c = centers
@@ -510,7 +513,10 @@ class _Builder:
         self.work = {}
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
-            _launch(K.mark_hidden, self.n, [self.grid.struct, self.wc, self.wr, self.rmax, hidden_by], device)
+            rk = np.arange(self.n) if rank is None else rank
+            _launch(K.mark_hidden, self.n, [self.grid.struct, self.wc, self.wr, self.rmax,
+                                            wp.array(rk.astype(np.int32), dtype=int, device=device), hidden_by],
+                    device)
             self.hidden_by = hidden_by.numpy().astype(np.int64)
         else:
             self.hidden_by = active
@@ -631,8 +637,8 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
         return _finish_empty(c, r, t_start, device)
     threads = _resolve_threads(threads, device)
     # work on the balls sorted along the grid (cache locality), report in the caller's order
-    perm = _spatial_order(c)
-    b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress)
+    perm = _spatial_order(c) if n >= _BUILD_PERM_MIN else np.arange(n)
+    b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress, rank=perm)
     seed_pairs, triples, p, t = b.seeds()
     identity = bool((perm == np.arange(n)).all())
     d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
@@ -646,11 +652,12 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
 def _spatial_order(c: np.ndarray) -> np.ndarray:
     """Order of the balls along a coarse Morton-like sweep of cells (keeps neighbours close in memory).
 
-    Below ~30k balls the order is the caller's: the hot loops read the balls from the grid's own
-    cell-ordered copy, and the permutation and its undoing cost more than the locality saves
-    (one thread: 10k random 0.87 -> 0.85 s, 3dlb 0.90 -> 0.86, 30k even; 100k 11.8 -> 10.2 s with it)."""
+    ``build`` uses it from ``_BUILD_PERM_MIN`` balls: below, the hot loops read the balls from the
+    grid's own cell-ordered copy, and the permutation and its undoing cost more than the locality
+    saves (one thread: 10k random 0.87 -> 0.85 s, 3dlb 0.90 -> 0.86, 30k even; 100k 11.8 -> 10.2 s
+    with it)."""
     n = len(c)
-    if n < 32768:
+    if n < 2:
         return np.arange(n)
     lo = c.min(axis=0)
     ext = np.maximum(c.max(axis=0) - lo, 1e-300)
@@ -728,6 +735,7 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     sw = (ev[:, 1] >= 0) & (ev[:, 1] < ev[:, 0])  # lower vertex id first, as _assemble does
     ev = np.where(sw[:, None], ev[:, ::-1], ev)
     dirs = np.where(sw, -dirs, dirs)
+    dirs[ev[:, 0] < 0] = 1.0  # an infinite edge with no vertex: +1, as _assemble gives it
     eo = _edge_order(ebs, ev[:, 0], ev[:, 1], n, V)
     if len(eo) > 1:
         # the unsorted assembly may list an edge twice (traced from both ends)
@@ -798,6 +806,7 @@ def _triple_key(t3: np.ndarray, n: int) -> np.ndarray:
 
 CHUNK_MIN = 2000
 _UPDATE_PERM_MIN = 50_000  # update works in grid order from this many balls
+_BUILD_PERM_MIN = 32_768  # and build (see _spatial_order)
 CHUNK_K = 8
 
 
@@ -1251,6 +1260,9 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         edge_balls = np.concatenate([edge_balls, ofe])
         edge_vertices = np.concatenate([edge_vertices, -np.ones((len(ofe), 2), dtype=np.int64)])
         edge_dirs = np.concatenate([edge_dirs, np.ones(len(ofe))])
+        if sort:  # among the others, as :func:`_unpermute` orders them
+            eo = _edge_order(edge_balls, edge_vertices[:, 0], edge_vertices[:, 1], n, V)
+            edge_balls, edge_vertices, edge_dirs = edge_balls[eo], edge_vertices[eo], edge_dirs[eo]
     cl = [x for x in closed if len(x)]
     closed_edges = (
         np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else np.zeros((0, 3), dtype=np.int64)
@@ -1408,7 +1420,7 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
         old = SimpleNamespace(centers=d.centers[perm], vertex_balls=np.sort(inv[d.vertex_balls], axis=1),
                               vertex_centers=d.vertex_centers, vertex_radii=d.vertex_radii,
                               edge_balls=np.sort(inv[d.edge_balls], axis=1), edge_vertices=d.edge_vertices)
-        out = _unpermute(_update_sorted(old, c[perm], r[perm], d.device, d.threads, t_start, sort=False),
+        out = _unpermute(_update_sorted(old, c[perm], r[perm], d.device, d.threads, t_start, sort=False, rank=perm),
                          perm, c, r)
     if (out.vertex_degree > 4).any():
         return build(c, r, device=d.device, threads=d.threads)
@@ -1448,11 +1460,11 @@ def _left_out(quads: np.ndarray, triples: np.ndarray) -> tuple[np.ndarray, np.nd
     return x, np.argmax(quads == x[:, None], axis=1)
 
 
-def _update_sorted(d, c, r, device, threads, t_start, sort):
+def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     """:func:`_update` on balls in the order of ``c`` (``d``: the old diagram's vertex and edge
-    arrays in that order)."""
+    arrays in that order; ``rank``: the caller's index of each ball, see :class:`_Builder`)."""
     n = len(r)
-    b = _Builder(c, r, device, threads=threads)
+    b = _Builder(c, r, device, threads=threads, rank=rank)
     hid = b.hidden_by >= 0
     vis = ~hid[d.vertex_balls].any(axis=1)
     quads = d.vertex_balls[vis]
