@@ -1625,7 +1625,11 @@ def slide_face(
             if need <= R * (one + wp.float64(1.0e-12)) or R >= r_all:
                 return wp.vec4d(wp.float64(bc), bt, wp.float64(0.0), best)
             if need > r_cap:
-                break  # the first contact is a big sphere: leave it to the uncapped pass
+                # the first contact is a big sphere: leave it to the uncapped pass (which grows
+                # to r_all, where every ball is searched; a sphere tangent to two balls of a
+                # nearly collinear set can meet its third ball only at t >> r_all)
+                if r_cap < r_all:
+                    break
             R = wp.min(wp.max(need * (one + wp.float64(1.0e-9)), R * wp.float64(1.25)), r_all)
         else:
             if R >= r_cap:

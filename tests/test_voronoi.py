@@ -666,3 +666,31 @@ def test_jittered_cubic_lattice_matches_brute_force(seed):
     assert (d.vertex_degree == 4).all()
     assert_same_vertices(d, c, r)
     assert _four_edge_ends(d)
+
+
+def test_nearly_collinear_balls_keep_their_big_vertices():
+    # five balls along a line (|y|, |z| <= 0.035 over x = 2..10.5): the two vertices of (1, 2, 3, 4)
+    # have t ~ 19, twice the set's extent; the seeds' slide gave up on a first contact that far
+    # (it needs the search over all balls) and the diagram had no vertex and no edge
+    c = np.array([
+        [1.9514842928435261, 0.015693272326263420, 0.026098939011233124],
+        [4.3778332240539406, 0.025284522846008982, -0.0085087979265930543],
+        [7.8607827994312762, -0.0075035582811473194, 0.025346018374209644],
+        [9.2041007448414316, -0.0096436044777752482, -0.021847754048627138],
+        [10.484873348911897, -0.034308967908646557, 0.021804627024292689]])
+    r = np.array([0.5840341627645714, 0.6729976593078928, 0.4866788742457174, 0.6342258282273654,
+                  0.7730862540274961])
+    d = voronoi.build(c, r)
+    assert_same_vertices(d, c, r)
+    assert len(d.vertex_radii) == 2 and (d.vertex_radii > 19).all()
+    assert {(1, 2), (1, 3), (1, 4), (2, 3), (2, 4), (3, 4)} <= set(map(tuple, d.faces.tolist()))
+
+
+def test_update_and_edge_points_reject_bad_arguments():
+    rng = np.random.default_rng(4)
+    c, r = random_set(rng, 20, "overlapping")
+    d = voronoi.build(c, r)
+    with pytest.raises(ValueError, match="new_centers has shape"):
+        d.update(c[:5])
+    with pytest.raises(ValueError, match="radius must be finite"):
+        d.edge_points_at_radius(float("nan"))

@@ -271,7 +271,10 @@ class Diagram:
             (edge_index, points): shape (P,) and (P, 3), indices numbered as ``edges``; an edge
             can give 0, 1 or 2 points.
         """
-        return _edge_points_at_radius(self, float(radius), edges)
+        radius = float(radius)
+        if not np.isfinite(radius):
+            raise ValueError(f"edge_points_at_radius: radius must be finite, got {radius!r}")
+        return _edge_points_at_radius(self, radius, edges)
 
     def edge_bezier(self, edges=None, *, max_radius: float | None = None, pieces: int = 4):
         """Rational quadratic Bézier arcs of edges.
@@ -1397,6 +1400,9 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
        vertex-less closed and infinite edges), except that a seed on the triple of a confirmed edge is not traced, and
        the walk at infinity runs.
     """
+    nc = np.asarray(new_centers)
+    if nc.shape != d.centers.shape:
+        raise ValueError(f"update: new_centers has shape {nc.shape}, the diagram has {d.centers.shape}")
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
     if c.shape != d.centers.shape:
