@@ -1491,6 +1491,56 @@ def find_nearest(
     gap[i] = best
 
 
+@wp.kernel
+def find_nearest_beyond(
+    g: BallGrid,
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    r_all: wp.float64,
+    ids: wp.array(dtype=int),
+    away: wp.array(dtype=wp.vec3d),
+    nearest: wp.array(dtype=int),
+):
+    """For ball i = ids[tid]: the active ball j of smallest gap |c_i - c_j| - r_i - r_j among those
+    with (c_j - c_i) . away[tid] > 0 (the other side of i), -1 if there is none (nearest[tid])."""
+    k = wp.tid()
+    i = ids[k]
+    u = away[k]
+    P = centers[i]
+    ri = radii[i]
+    R = ri + rmax + wp.float64(0.5) * g.h
+    best = F64_INF
+    bj = int(-1)
+    for _it in range(64):
+        lo = P - wp.vec3d(R, R, R) - g.lower
+        hi = P + wp.vec3d(R, R, R) - g.lower
+        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        sj = g.cell_spheres[q]
+                        E = wp.vec3d(sj[0], sj[1], sj[2])
+                        gp = wp.length(E - P) - ri - sj[3]
+                        if gp < best:
+                            if wp.dot(E - P, u) > wp.float64(0.0):
+                                j = g.cell_balls[q]
+                                if j != i and active[j] != 0:
+                                    best = gp
+                                    bj = j
+        if bj >= 0 and best + ri + rmax <= R:
+            break
+        if R >= r_all:
+            break
+        if bj >= 0:
+            R = wp.min(wp.max(best + ri + rmax, R * wp.float64(1.25)), r_all)
+        else:
+            R = wp.min(R * wp.float64(2.0), r_all)
+    nearest[k] = bj
+
+
 @wp.func
 def collinear_cut(
     A: wp.vec3d, ra: wp.float64, B: wp.vec3d, rb: wp.float64, C: wp.vec3d, rc: wp.float64, u: wp.vec3d,

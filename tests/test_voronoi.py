@@ -694,3 +694,39 @@ def test_update_and_edge_points_reject_bad_arguments():
         d.update(c[:5])
     with pytest.raises(ValueError, match="radius must be finite"):
         d.edge_points_at_radius(float("nan"))
+
+
+def _gabriel_pairs(c, r):
+    """Pairs whose sphere on the segment between them (equal distances) is empty: faces."""
+    hid = hidden_mask(c, r)
+    out = set()
+    for i in range(len(r)):
+        for k in range(i + 1, len(r)):
+            if hid[i] or hid[k]:
+                continue
+            u = c[k] - c[i]
+            dist = np.linalg.norm(u)
+            g = dist - r[i] - r[k]
+            p = c[i] + (r[i] + 0.5 * g) / dist * u
+            dd = np.linalg.norm(c - p, axis=1) - r - 0.5 * g
+            dd[[i, k]] = 1.0
+            dd[hid] = 1.0
+            if (dd > -1e-9 * (1.0 + abs(g))).all():
+                out.add((i, k))
+    return out
+
+
+def test_collinear_balls_keep_faces_to_both_sides():
+    # balls on a line whose faces have no edge: seeds found only each ball's nearest-gap face, so
+    # at x = 0, 1, 3, 4 the face (1, 2) was lost (neither is the other's nearest)
+    c = np.array([[0.0, 0, 0], [1, 0, 0], [3, 0, 0], [4, 0, 0]])
+    r = np.array([0.5, 0.6, 0.6, 0.5])
+    assert voronoi.build(c, r).faces.tolist() == [[0, 1], [1, 2], [2, 3]]
+    rng = np.random.default_rng(9)
+    for jitter in (0.0, 1e-6, 0.01):
+        x = np.sort(rng.uniform(0, 20, 12))
+        c = np.column_stack([x, jitter * rng.normal(size=(12, 2))]) @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        r = rng.uniform(0.3, 0.9, 12)
+        d = voronoi.build(c, r)
+        assert _gabriel_pairs(c, r) <= set(map(tuple, d.faces.tolist()))
+        assert_same_vertices(d, c, r)

@@ -1284,6 +1284,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     for arr in (edge_balls[(edge_vertices < 0).all(axis=1)], closed_edges):
         if len(arr):
             pairs += [(arr[:, 0], arr[:, 1]), (arr[:, 0], arr[:, 2]), (arr[:, 1], arr[:, 2])]
+    pairs.append(_edgeless_faces(b, sp, gb_s))
     noff, nidx = _pairs_to_csr(n, pairs)
     d = Diagram(
         centers=b.c,
@@ -1311,6 +1312,47 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
 
 # the remaining helpers (edge geometry, update) live in _voronoi_geom to keep this module short
 from ._voronoi_geom import _edge_bezier, _edge_points_at_radius  # noqa: E402
+
+
+def _edgeless_faces(b: _Builder, seed_pairs: np.ndarray, vertex_balls: np.ndarray) -> tuple:
+    """Faces with no edge of balls whose cell has no vertex, beyond the seeds' pairs.
+
+    A face with no edge (within the far radius) is a whole bisector sheet, so it holds the point
+    of the segment between the two centres where their distances are equal: the sphere there is
+    empty. Seeds find only each ball's nearest-gap face; along a (nearly) collinear row of balls
+    the face to the neighbour on the other side has no edge either and no seed reaches it (balls
+    at x = 0, 1, 3, 4: face (1, 2)). For each visible ball without a vertex, the nearest-gap ball
+    on the side away from its seed neighbour is tested that way."""
+    n = b.n
+    has = np.zeros(n, dtype=bool)
+    has[vertex_balls] = True
+    nb = np.full(n, -1, dtype=np.int64)
+    nb[seed_pairs[:, 0]] = seed_pairs[:, 1]
+    ids = np.nonzero(~has & (b.hidden_by < 0) & (nb >= 0))[0]
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if len(ids) == 0:
+        return empty
+    d = b.device
+    away = b.c[ids] - b.c[nb[ids]]
+    out = wp.zeros(len(ids), dtype=int, device=d)
+    _launch_parts(K.find_nearest_beyond, len(ids), b.common() + [
+        wp.array(ids.astype(np.int32), dtype=int, device=d), wp.array(away, dtype=wp.vec3d, device=d), out],
+        (6, 7, 8), d, b.threads)
+    k = out.numpy().astype(np.int64)
+    i = ids[k >= 0]
+    k = k[k >= 0]
+    if len(i) == 0:
+        return empty
+    u = b.c[k] - b.c[i]
+    dist = np.linalg.norm(u, axis=1)
+    gap = dist - b.r[i] - b.r[k]
+    p = b.c[i] + ((b.r[i] + 0.5 * gap) / np.maximum(dist, 1e-300))[:, None] * u
+    entered = wp.zeros(len(i), dtype=int, device=d)
+    _launch_parts(K.vertices_entered, len(i), [
+        b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0, wp.array(p, dtype=wp.vec3d, device=d),
+        wp.array(0.5 * gap, dtype=wp.float64, device=d), 1.0e-12, entered], (6, 7, 9), d, b.threads)
+    ok = entered.numpy() == 0
+    return i[ok], k[ok]
 
 
 def _half_edges(d: Diagram) -> np.ndarray:
