@@ -740,12 +740,13 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     dirs = np.where(sw, -dirs, dirs)
     dirs[ev[:, 0] < 0] = 1.0  # an infinite edge with no vertex: +1, as _assemble gives it
     eo = _edge_order(ebs, ev[:, 0], ev[:, 1], n, V)
+    es, vs, ds = ebs[eo], ev[eo], dirs[eo]
     if len(eo) > 1:
         # the unsorted assembly may list an edge twice (traced from both ends)
-        es, vs = ebs[eo], ev[eo]
         first = np.ones(len(eo), dtype=bool)
         first[1:] = (es[1:] != es[:-1]).any(axis=1) | (vs[1:] != vs[:-1]).any(axis=1)
-        eo = eo[first]
+        if not first.all():
+            es, vs, ds = es[first], vs[first], ds[first]
     ce = np.sort(perm[d.closed_edges], axis=1)
     if len(ce):
         ce = ce[np.lexsort((ce[:, 2], ce[:, 1], ce[:, 0]))]
@@ -764,9 +765,9 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
         vertex_degree=deg_n,
         vertex_gen_offsets=goff_n,
         vertex_gen_indices=gen_n,
-        edge_balls=ebs[eo],
-        edge_vertices=ev[eo],
-        edge_dirs=dirs[eo],
+        edge_balls=es,
+        edge_vertices=vs,
+        edge_dirs=ds,
         closed_edges=ce,
         neighbor_offsets=noff,
         neighbor_indices=nidx,
