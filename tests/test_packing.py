@@ -536,6 +536,8 @@ def test_open_meshes_are_refused(name, capsys):
         (["cube", "--size", "10", "--diameter", "5", "--radius", "1"], "--diameter"),
         (["cylinder", "--diameter", "5", "--height", "5", "--scale", "3", "--radius", "1"], "--scale"),
         (["mesh", str(MESHES / "bunny.obj"), "--size", "10", "--radius", "1"], "--size"),
+        (["cube", "--size", "10", "--radius", "1", "--output", "/tmp/vdswarp_same.npz", "--stats",
+          "/tmp/../tmp/vdswarp_same.npz"], "name the same file"),
     ],
 )
 def test_bad_inputs_clear_errors(argv, msg, capsys):
@@ -562,3 +564,19 @@ def test_V_in_a_cylinder_slightly_wider_than_a_ball_stacks_two():
     assert len(res.radii) == 2
     c = res.centers
     assert np.linalg.norm(c[0] - c[1]) >= 2 * 2.857 * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("cont, kw", [
+    (packing.Box(2, 2, 2), dict(rmin=1.0, rmax=2.0)),
+    (packing.Box(10, 10, 10), dict(rmin=5.0)),
+    (packing.Box(10, 3, 7), dict(rmin=1.499, rmax=1.5)),
+    (packing.Cylinder(2.0, 40.0), dict(rmin=1.0)),
+    (packing.Cylinder(2.0, 10.0), dict(rmin=0.9995)),
+])
+def test_rmin_about_the_inradius_keeps_radii_and_counts(cont, kw):
+    # the first (inscribed) ball was moved off the centre by 1e-3 of the size and shrunk below
+    # rmin (cube 2, rmin 1: one ball of 0.998); and it was in no iteration's counts
+    res = packing.pack(cont, **kw)
+    assert res.stats["count"] >= 1 and res.radii.min() >= kw["rmin"]
+    assert _no_overlap(res.centers, res.radii)
+    assert sum(it["accepted"] for it in res.stats["iterations"]) == res.stats["count"]

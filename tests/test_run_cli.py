@@ -97,7 +97,8 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
     assert cli.main(common + ["--output", str(b)]) == 130
     assert not b.exists() and (tmp_path / "b.ckpt.npz").exists()
     monkeypatch.setattr(GranularSolver, "step", real)
-    assert cli.main(common + ["--output", str(b), "--resume"]) == 0
+    # resumed with the output spelled another way (the same file)
+    assert cli.main(common + ["--output", str(tmp_path) + "/./b.usd", "--resume"]) == 0
     xa, ta = _last_points(a)
     xb, tb = _last_points(b)
     assert ta == tb == [0.0, 1.0, 2.0, 3.0, 4.0]

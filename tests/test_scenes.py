@@ -194,3 +194,20 @@ def test_preview_draws_only_the_container(name, drawn, tmp_path, monkeypatch):
     preview.render_scene(sc, tmp_path / "p.png")
     assert [id(m) for m in seen["m"]] == [id(sc.meshes[k]) for k in drawn]
     assert len(sc.meshes) > len(drawn)
+
+
+def test_grid_overlap_check_matches_brute_force():
+    # the end-of-run invariant check of large scenes uses a cell list (brute force was O(n^2):
+    # ~7 minutes after a 100k-ball run); both must give the same largest overlap
+    from vdswarp.scenes._common import brute_force_max_overlap, grid_max_overlap
+
+    rng = np.random.default_rng(3)
+    for n, ratio in ((2, 1), (40, 1), (700, 10), (1500, 1), (1200, 30)):
+        x = rng.uniform(0, 2.0 * n ** (1 / 3), (n, 3))
+        r = 0.15 * rng.uniform(1.0, ratio, n)
+        np.testing.assert_allclose(grid_max_overlap(x, r, chunk=997), brute_force_max_overlap(x, r), atol=1e-12)
+    # no overlap at all, and one overlapping pair across a cell boundary
+    x = np.array([[0.0, 0, 0], [3.0, 0, 0], [5.9, 0.1, 0.05]])
+    r = np.array([1.0, 1.0, 1.5])
+    assert grid_max_overlap(x[:2], r[:2]) == brute_force_max_overlap(x[:2], r[:2]) == 0.0
+    np.testing.assert_allclose(grid_max_overlap(x, r), brute_force_max_overlap(x, r), atol=1e-12)

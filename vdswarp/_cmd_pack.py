@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -118,9 +119,15 @@ def run(a) -> int:
         except ImportError:
             raise UserError("--plot needs matplotlib (pip install matplotlib)") from None
     _check_output(a.output)
-    for flag, path in (("--stats", a.stats), ("--plot", a.plot)):
+    seen = {}
+    for flag, path in (("--output", a.output), ("--stats", a.stats), ("--plot", a.plot)):
         if path:
-            check_output_path(path, flag)
+            if flag != "--output":
+                check_output_path(path, flag)
+            key = os.path.realpath(path)
+            if key in seen:
+                raise UserError(f"{flag} and {seen[key]} name the same file {path!r}: give each its own")
+            seen[key] = flag
     if a.max_balls < 1:
         raise UserError(f"--max-balls must be at least 1, got {a.max_balls}")
     cont = _container(a)

@@ -21,8 +21,16 @@ class UserError(Exception):
     """An error caused by the user's input; printed as one line, exit status 2."""
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """Argument errors in one line, ``vdswarp pack: error: ...`` (exit 2), as the other errors;
+    subcommand parsers are of this class too."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _OneLineParser(
         prog="vdswarp",
         description="Voronoi diagram of balls, sphere packing and granular simulation on NVIDIA Warp.",
     )

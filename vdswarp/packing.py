@@ -1217,9 +1217,19 @@ def _pack_batched(
         shift = rng.uniform(-1, 1, 3) * 1e-3 * size
         if container.cyl_radius is not None:
             shift[:2] *= 0.5
-        r0 = min(r0, float(container.clearance((container.center() + shift)[None])[0]) - tol)
-        balls_c = (container.center() + shift)[None]
-        balls_r = np.array([r0])
+        c0 = container.center() + shift
+        r_s = min(r0, float(container.clearance(c0[None])[0]) - tol)
+        if r_s < rmin:
+            # the shift costs up to 1e-3 of the size, more than rmin's margin when rmin is about
+            # the inradius (cube 2, rmin 1 gave one ball of 0.998): the centre itself, and a ball
+            # that fits rmin only to round-off raised to rmin, as the candidates below are
+            c0 = container.center()
+            clr0 = float(container.clearance(c0[None])[0])
+            r_s = min(r0, clr0 - tol)
+            if r_s < rmin and clr0 >= rmin - tol:
+                r_s = rmin
+        balls_c = c0[None]
+        balls_r = np.array([r_s])
     d = None
     n_old = 0
     rows = []
@@ -1227,10 +1237,13 @@ def _pack_batched(
     pool = np.zeros((0, 3))
     pool_clr = np.zeros(0)
     phase = {}
+    # the inscribed first ball counts in the first iteration (tested and accepted)
+    first = len(balls_r)
     while len(balls_r) < max_balls:
         gens_c = np.concatenate([scaffold, balls_c])
         gens_r = np.concatenate([np.zeros(m), balls_r])
-        cur = {"found": 0, "outside": 0, "tested": 0, "accepted": 0}
+        cur = {"found": 0, "outside": 0, "tested": first, "accepted": first}
+        first = 0
         tp = time.perf_counter()
         if len(gens_r) >= 1:
             d, mode_now = _diagram(d, gens_c, gens_r, n_old)
@@ -1304,7 +1317,7 @@ def _pack_batched(
         P, rho = P[keep], np.maximum(rho[keep], rmin)
         pool, pool_clr = P, clr[keep]  # candidates stay candidates until something takes their room
         tp = _lap(phase, "fit", tp)
-        cur["tested"] = len(P)
+        cur["tested"] += len(P)
         if len(P) == 0:
             rows.append(cur)
             break
@@ -1325,7 +1338,7 @@ def _pack_batched(
                     continue
             acc_c.append(p)
             acc_r.append(rho[i])
-        cur["accepted"] = len(acc_r)
+        cur["accepted"] += len(acc_r)
         rows.append(cur)
         if not acc_r:
             break
@@ -1333,6 +1346,8 @@ def _pack_batched(
         balls_r = np.concatenate([balls_r, np.asarray(acc_r)])
         _lap(phase, "accept", tp)
         progress(f"iteration {len(rows)}: {len(balls_r)} balls (+{len(acc_r)}), {len(P)} candidates")
+    if first:  # max_balls 1: the inscribed ball is the whole packing
+        rows.append({"found": 0, "outside": 0, "tested": first, "accepted": first})
     return balls_c, balls_r, scaffold, rows, diag_mode, phase
 
 

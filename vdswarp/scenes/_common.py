@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -139,7 +140,8 @@ def _validate(args, name):
 
 
 def check_invariants(scene: Scene, *, tol_rel: float = 1e-6) -> dict:
-    """Independent checks (brute force in chunks, no diagram): NaN, overlaps, escapes.
+    """Independent checks (no diagram: a cell list of the balls, brute force for small sets): NaN,
+    overlaps, escapes.
 
     Returns a dict ``{"max_overlap_rel", "outside", "finite"}``; :func:`assert_invariants` raises.
     """
@@ -147,7 +149,7 @@ def check_invariants(scene: Scene, *, tol_rel: float = 1e-6) -> dict:
     v = scene.state.velocities.numpy().astype(np.float64)
     r = scene.state.radii.numpy().astype(np.float64)
     finite = bool(np.isfinite(x).all() and np.isfinite(v).all())
-    ov = brute_force_max_overlap(x, r)
+    ov = grid_max_overlap(x, r) if len(r) > 4096 else brute_force_max_overlap(x, r)
     outside = 0
     if scene.inside is not None:
         outside = int((~scene.inside(x, r)).sum())
@@ -166,6 +168,54 @@ def brute_force_max_overlap(x, r, chunk: int = 512) -> float:
         ov[np.arange(len(xa)), idx] = -np.inf
         ov[:, : a + 1] = np.where(np.arange(a + 1)[None, :] < idx[:, None], ov[:, : a + 1], -np.inf)
         best = max(best, float(ov.max()))
+    return best
+
+
+def grid_max_overlap(x, r, chunk: int = 1 << 20) -> float:
+    """:func:`brute_force_max_overlap` on a cell list: cells of 2 r_max, so an overlapping pair
+    lies in one cell or two adjacent ones (13 half-neighbourhood offsets and the cell itself);
+    O(n x balls per 27 cells) instead of O(n^2) (100k balls: seconds, not ~7 minutes)."""
+    x = np.asarray(x, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    n = len(r)
+    if n < 2:
+        return 0.0
+    h = 2.0 * float(r.max())
+    if not h > 0.0:
+        h = 1.0
+    ijk = np.floor((x - x.min(axis=0)) / h).astype(np.int64) + 1  # a margin cell on every side
+    dims = ijk.max(axis=0) + 2
+    cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
+    order = np.argsort(cell, kind="stable")
+    cs = cell[order]
+    xs, rs = x[order], r[order]
+    best = 0.0
+    offs = [(dx, dy, dz) for dz in (-1, 0, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+            if (dz, dy, dx) > (0, 0, 0)]
+    pos = np.arange(n)
+    for off in [None] + offs:
+        if off is None:  # pairs within a cell: each ball with the later ones of its cell
+            lo = pos + 1
+            hi = np.searchsorted(cs, cs, side="right")
+        else:
+            tgt = cs + (off[2] * dims[1] + off[1]) * dims[0] + off[0]
+            lo = np.searchsorted(cs, tgt, side="left")
+            hi = np.searchsorted(cs, tgt, side="right")
+        cnt = np.maximum(hi - lo, 0)
+        cum = np.cumsum(cnt)
+        a = 0
+        while a < n:  # balls [a, b) at a time, at most ~chunk pairs
+            b = int(np.searchsorted(cum, (cum[a - 1] if a else 0) + chunk, side="right"))
+            b = min(max(b, a + 1), n)
+            c = cnt[a:b]
+            tot = int(c.sum())
+            if tot:
+                i = np.repeat(np.arange(a, b), c)
+                start = np.repeat(lo[a:b] - (np.cumsum(c) - c), c)
+                j = start + np.arange(tot)
+                d = np.sqrt(((xs[i] - xs[j]) ** 2).sum(axis=1))
+                best = max(best, float((rs[i] + rs[j] - d).max()))
+            a = b
     return best
 
 
@@ -194,7 +244,11 @@ def _ckpt_path(out: Path) -> Path:
 
 def _scene_args_key(args) -> dict:
     skip = {"quiet", "resume", "checkpoint_every", "func", "preview", "no_preview", "scene"}
-    return {k: v for k, v in sorted(vars(args).items()) if k not in skip and not callable(v)}
+    key = {k: v for k, v in sorted(vars(args).items()) if k not in skip and not callable(v)}
+    for k in ("output", "mesh"):  # one file however it is spelled (x.usd, ./x.usd)
+        if isinstance(key.get(k), str) and key[k]:
+            key[k] = os.path.realpath(key[k])
+    return key
 
 
 class _Progress(CountLines):
