@@ -580,3 +580,13 @@ def test_rmin_about_the_inradius_keeps_radii_and_counts(cont, kw):
     assert res.stats["count"] >= 1 and res.radii.min() >= kw["rmin"]
     assert _no_overlap(res.centers, res.radii)
     assert sum(it["accepted"] for it in res.stats["iterations"]) == res.stats["count"]
+
+
+@pytest.mark.parametrize("cont", [packing.Box(1.0, 24.0, 1.0), packing.Cylinder(3.0, 24.0)])
+def test_V_with_rmin_fills_long_thin_containers(cont):
+    # the start generators were spaced by 1/12 of the largest side: a 1 x 100 x 1 box had four per
+    # long face, its diagram offered almost no candidate and V stopped at 18 balls (0.6%)
+    # (before: 0.17 and 0.50; now 0.57 and 0.63)
+    res = packing.pack(cont, rmin=0.1 if isinstance(cont, packing.Box) else 0.3, algorithm="V")
+    assert res.stats["volume_fraction"] > 0.55
+    assert _no_overlap(res.centers, res.radii)

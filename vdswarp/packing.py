@@ -1205,7 +1205,11 @@ def _pack_batched(
     elif algorithm == "dense":
         scaffold = np.zeros((0, 3))
     else:
-        scaffold = _boundary_scaffold(container, max(2 * rmin, size / 12), rng)
+        # about 12 generators across the largest side, and at least 4 across the smallest (a long
+        # box 1 x 100 x 1 had 4 per long face: its diagram offered almost no candidate, and V
+        # stopped at 18 balls filling 0.6%)
+        thin = min(container.hi) if isinstance(container, Box) else min(container.diameter, container.height)
+        scaffold = _boundary_scaffold(container, max(2 * rmin, min(size / 12, thin / 4)), rng)
     m = len(scaffold)
     balls_c = np.zeros((0, 3))
     balls_r = np.zeros(0)
