@@ -590,3 +590,13 @@ def test_V_with_rmin_fills_long_thin_containers(cont):
     res = packing.pack(cont, rmin=0.1 if isinstance(cont, packing.Box) else 0.3, algorithm="V")
     assert res.stats["volume_fraction"] > 0.55
     assert _no_overlap(res.centers, res.radii)
+
+
+@pytest.mark.parametrize("algorithm", ["V", "VE"])
+def test_V_VE_place_the_inscribed_ball_when_only_it_fits(algorithm):
+    # no Voronoi vertex of the boundary generators fits rmin = the inradius: "no ball of radius 1
+    # was placed ...; its largest inscribed ball has radius 1" (exit 2)
+    res = packing.pack(packing.Box(2.0, 2.0, 2.0), rmin=1.0, rmax=2.0, algorithm=algorithm)
+    assert res.stats["count"] == 1 and res.radii[0] == 1.0
+    np.testing.assert_allclose(res.centers[0], [1.0, 1.0, 1.0])
+    assert sum(it["accepted"] for it in res.stats["iterations"]) == 1

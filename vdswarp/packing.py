@@ -1488,6 +1488,12 @@ def pack(
             mesh_push,
         )
     progress.done()
+    if len(Rr) == 0 and container.inradius is not None and container.inradius >= rmin * (1 - 1e-12):
+        # V/VE: no Voronoi vertex of the boundary generators fits rmin when rmin is about the
+        # inradius (cube 2, rmin 1): the one ball that fits is the inscribed one at the centre
+        C = container.center()[None]
+        Rr = np.array([max(rmin, min(rmax, container.inradius))])
+        rows = list(rows) + [{"found": 0, "outside": 0, "tested": 1, "accepted": 1}]
     if len(Rr) == 0:
         raise ValueError(_no_ball_message(container, rmin, algorithm))
     secs = time.perf_counter() - t0
