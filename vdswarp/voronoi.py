@@ -73,7 +73,9 @@ so it is where the motion would leave few old vertices (their generators moved a
 ``_mostly_changed``: a landing granular bed), where a build is cheaper.
 
 Neighbours are the pairs of balls that share a face: the pairs in a vertex's generator set, in an
-edge's triple, in a closed edge, and each seed pair. In degenerate input pairs that meet only in an
+edge's triple, in a closed edge, and each seed pair; a ball with no vertex also gets the nearest
+ball on the other side of it from its seed neighbour when the sphere on their segment is empty (a
+face with no edge, as between balls in a row: ``_edgeless_faces``). In degenerate input pairs that meet only in an
 edge or a vertex of zero area (the diagonal pairs of a cubic lattice) are neighbours too.
 """
 
