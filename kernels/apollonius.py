@@ -1442,6 +1442,55 @@ def mark_hidden(
     hidden_by[i] = found
 
 
+@wp.func
+def nearest_gap(
+    g: BallGrid,
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    r_all: wp.float64,
+    i: int,
+    P: wp.vec3d,
+    ri: wp.float64,
+    u: wp.vec3d,
+    one_side: int,
+) -> wp.vec2d:
+    """(j, gap) of the active ball j != i of smallest gap |c_i - c_j| - r_i - r_j, among those with
+    (c_j - c_i) . u > 0 when ``one_side`` != 0; j = -1 when there is none. The search box starts
+    at about the mean centre spacing and grows until it holds every ball of a smaller gap."""
+    R = ri + rmax + wp.float64(0.5) * g.h
+    best = F64_INF
+    bj = int(-1)
+    for _it in range(64):
+        lo = P - wp.vec3d(R, R, R) - g.lower
+        hi = P + wp.vec3d(R, R, R) - g.lower
+        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        sj = g.cell_spheres[q]
+                        E = wp.vec3d(sj[0], sj[1], sj[2])
+                        gp = wp.length(E - P) - ri - sj[3]
+                        if gp < best:
+                            side = True
+                            if one_side != 0:
+                                side = wp.dot(E - P, u) > wp.float64(0.0)
+                            if side:
+                                j = g.cell_balls[q]
+                                if j != i and active[j] != 0:
+                                    best = gp
+                                    bj = j
+        if bj >= 0 and best + ri + rmax <= R:
+            break
+        if R >= r_all:
+            break
+        if bj >= 0:
+            R = wp.min(wp.max(best + ri + rmax, R * wp.float64(1.25)), r_all)
+        else:
+            R = wp.min(R * wp.float64(2.0), r_all)
+    return wp.vec2d(wp.float64(bj), best)
+
+
 @wp.kernel
 def find_nearest(
     g: BallGrid,
@@ -1459,36 +1508,9 @@ def find_nearest(
     nearest[i] = -1
     if active[i] == 0:
         return
-    P = centers[i]
-    ri = radii[i]
-    R = ri + rmax + wp.float64(0.5) * g.h  # a first guess (~ the mean centre spacing); grown until certified
-    best = F64_INF
-    bj = int(-1)
-    for _it in range(64):
-        lo = P - wp.vec3d(R, R, R) - g.lower
-        hi = P + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
-                    cell = (kk * g.ny + jj) * g.nx + ii
-                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
-                        sj = g.cell_spheres[q]
-                        gp = wp.length(wp.vec3d(sj[0], sj[1], sj[2]) - P) - ri - sj[3]
-                        if gp < best:
-                            j = g.cell_balls[q]
-                            if j != i and active[j] != 0:
-                                best = gp
-                                bj = j
-        if bj >= 0 and best + ri + rmax <= R:
-            break
-        if R >= r_all:
-            break
-        if bj >= 0:
-            R = wp.min(wp.max(best + ri + rmax, R * wp.float64(1.25)), r_all)
-        else:
-            R = wp.min(R * wp.float64(2.0), r_all)
-    nearest[i] = bj
-    gap[i] = best
+    res = nearest_gap(g, active, rmax, r_all, i, centers[i], radii[i], wp.vec3d(), 0)
+    nearest[i] = int(res[0])
+    gap[i] = res[1]
 
 
 @wp.kernel
@@ -1503,42 +1525,12 @@ def find_nearest_beyond(
     away: wp.array(dtype=wp.vec3d),
     nearest: wp.array(dtype=int),
 ):
-    """For ball i = ids[tid]: the active ball j of smallest gap |c_i - c_j| - r_i - r_j among those
-    with (c_j - c_i) . away[tid] > 0 (the other side of i), -1 if there is none (nearest[tid])."""
+    """For ball i = ids[tid]: the active ball j of smallest gap among those with
+    (c_j - c_i) . away[tid] > 0 (the other side of i), -1 if there is none (nearest[tid])."""
     k = wp.tid()
     i = ids[k]
-    u = away[k]
-    P = centers[i]
-    ri = radii[i]
-    R = ri + rmax + wp.float64(0.5) * g.h
-    best = F64_INF
-    bj = int(-1)
-    for _it in range(64):
-        lo = P - wp.vec3d(R, R, R) - g.lower
-        hi = P + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
-                    cell = (kk * g.ny + jj) * g.nx + ii
-                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
-                        sj = g.cell_spheres[q]
-                        E = wp.vec3d(sj[0], sj[1], sj[2])
-                        gp = wp.length(E - P) - ri - sj[3]
-                        if gp < best:
-                            if wp.dot(E - P, u) > wp.float64(0.0):
-                                j = g.cell_balls[q]
-                                if j != i and active[j] != 0:
-                                    best = gp
-                                    bj = j
-        if bj >= 0 and best + ri + rmax <= R:
-            break
-        if R >= r_all:
-            break
-        if bj >= 0:
-            R = wp.min(wp.max(best + ri + rmax, R * wp.float64(1.25)), r_all)
-        else:
-            R = wp.min(R * wp.float64(2.0), r_all)
-    nearest[k] = bj
+    res = nearest_gap(g, active, rmax, r_all, i, centers[i], radii[i], away[k], 1)
+    nearest[k] = int(res[0])
 
 
 @wp.func
