@@ -600,3 +600,12 @@ def test_V_VE_place_the_inscribed_ball_when_only_it_fits(algorithm):
     assert res.stats["count"] == 1 and res.radii[0] == 1.0
     np.testing.assert_allclose(res.centers[0], [1.0, 1.0, 1.0])
     assert sum(it["accepted"] for it in res.stats["iterations"]) == 1
+
+
+def test_mesh_with_a_nan_vertex_names_it(tmp_path, capsys):
+    # was refused as "not closed (3 boundary edges)" with a trimesh warning
+    p = tmp_path / "nan.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 nan\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    assert cli_main(["pack", "mesh", str(p), "--radius", "0.1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "vertex 3 has a non-finite coordinate" in err and err.count("\n") == 1

@@ -302,6 +302,12 @@ def load_mesh(
             raise ValueError(f"{path}: not a triangle mesh ({type(loaded).__name__})")
     if len(mesh.faces) == 0:
         raise ValueError(f"{name}: mesh has no triangles")
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        k = int(np.nonzero(bad)[0][0])
+        raise ValueError(f"{name}: vertex {k + 1} has a non-finite coordinate {v[k].tolist()} "
+                         f"({int(bad.sum())} such vertices)")
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.remove_unreferenced_vertices()
