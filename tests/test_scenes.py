@@ -211,3 +211,17 @@ def test_grid_overlap_check_matches_brute_force():
     r = np.array([1.0, 1.0, 1.5])
     assert grid_max_overlap(x[:2], r[:2]) == brute_force_max_overlap(x[:2], r[:2]) == 0.0
     np.testing.assert_allclose(grid_max_overlap(x, r), brute_force_max_overlap(x, r), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_scenes_place_every_ball_at_ratio_10(name, tmp_path):
+    # the bunny's pour block was thinner than 2 r_max at --ratio 10: --balls 80 gave 37 balls of
+    # ratio 5, silently; every scene places all balls, of the asked ratio, or says it cannot
+    import importlib
+
+    mod = importlib.import_module(f"vdswarp.scenes.{name}")
+    args = _args(mod, tmp_path, name, frames=1)
+    args.balls, args.ratio = 80, 10.0
+    scene = mod.build(args)
+    r = scene.state.radii.numpy()
+    assert len(r) == 80 and r.max() / r.min() > 8.0

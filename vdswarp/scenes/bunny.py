@@ -40,14 +40,23 @@ def build(args) -> Scene:
     r_max, r_min = args.r_max, args.r_max / args.ratio
     top = float(m.bounds[1][2])
     side = 0.08
-    height = args.balls * (r_min + r_max) ** 3 / (side * side * 0.25)
-    x, r = random_block(
-        (-side / 2, -side / 2, top + 0.01),
-        (side / 2, side / 2, top + 0.01 + height),
-        args.balls,
-        radius=(r_min, r_max),
-        seed=args.seed,
-    )
+    # the pour block above the bunny: tall enough for the largest ball (a block thinner than
+    # 2 r_max dropped every large ball: --ratio 10 --balls 80 gave 37 balls of ratio 5), and
+    # taller when the random placement cannot fit every ball
+    height = max(4.0 * r_max, args.balls * (r_min + r_max) ** 3 / (side * side * 0.25))
+    for _ in range(8):
+        x, r = random_block(
+            (-side / 2, -side / 2, top + 0.01),
+            (side / 2, side / 2, top + 0.01 + height),
+            args.balls,
+            radius=(r_min, r_max),
+            seed=args.seed,
+        )
+        if len(r) == args.balls:
+            break
+        height *= 1.5
+    if len(r) < args.balls:
+        raise ValueError(f"could place only {len(r)} of {args.balls} balls")
     box = ((-0.13, -0.13, 0.0), (0.13, 0.13, top + 0.04 + height))
     model = SPHModel(
         granular_sph_params(0.5 * (r_min + r_max)), box=box, mesh=m, mesh_side="outside", device=args.device
