@@ -245,15 +245,30 @@ def trisector_cut(
     inf = F64_INF
     zero = wp.float64(0.0)
     res = wp.vec4d(inf, zero, inf, zero)
-    if wp.abs(k) <= wp.float64(1.0e-12) * kscale:
-        if m1 == zero:
-            return res
-        t0 = m0 / m1
-        g = tri.alpha * t0 * t0 + wp.float64(2.0) * tri.beta * t0 + tri.gamma
-        if g < zero:
-            return res
-        sg = wp.sqrt(g)
-        return wp.vec4d(t0, sg, t0, -sg)
+    if wp.abs(k) <= wp.float64(1.0e-9) * kscale:
+        if wp.abs(k) <= wp.float64(1.0e-12) * kscale:
+            if m1 == zero:
+                return res
+            t0 = m0 / m1
+            g = tri.alpha * t0 * t0 + wp.float64(2.0) * tri.beta * t0 + tri.gamma
+            if g < zero:
+                return res
+            sg = wp.sqrt(g)
+            return wp.vec4d(t0, sg, t0, -sg)
+        # nearly mirrored (the cutting plane almost perpendicular to the centres' plane, |k| <=
+        # 1e-9): the quadratic's two roots are a near-double root in t, and mu = (m0 - t m1) / k
+        # is noise; a slide over the face of two floor balls past a third (k = 1.2e-12) lost the
+        # root ahead (a packing of balls on a floor got a vertex that was a ball). Newton starts
+        # from the mirrored pair. (From 1e-6 it took the roots of a cubic lattice jittered by
+        # 1e-6 wrongly: the quadratic and Newton are right there.)
+        if m1 != zero:
+            t0 = m0 / m1
+            g = tri.alpha * t0 * t0 + wp.float64(2.0) * tri.beta * t0 + tri.gamma
+            if g > zero:
+                sg = wp.sqrt(g)
+                ra_ = polish_cut(tri, m0, m1, k, t0, sg)
+                rb_ = polish_cut(tri, m0, m1, k, t0, -sg)
+                return wp.vec4d(ra_[0], ra_[1], rb_[0], rb_[1])
     k2 = k * k
     a2 = m1 * m1 - k2 * tri.alpha
     a1 = -wp.float64(2.0) * (m0 * m1 + k2 * tri.beta)

@@ -730,3 +730,27 @@ def test_collinear_balls_keep_faces_to_both_sides():
         d = voronoi.build(c, r)
         assert _gabriel_pairs(c, r) <= set(map(tuple, d.faces.tolist()))
         assert_same_vertices(d, c, r)
+
+
+def test_slide_plane_nearly_perpendicular_to_the_centres_plane():
+    # nine balls of a box packing, all on the floor z = 0, ball 2 touching the other eight: the
+    # seed slide over the face (6, 1) cut the trisector (6, 1, 2) in a plane nearly perpendicular to
+    # its centres' plane (k ~ 1e-10, just above the exact-mirror threshold); the near-double root
+    # lost the root ahead, the seed sphere held ball 2, and tracing from it reported "a vertex"
+    # that was ball 2 itself (degree 8, not empty by 2 r_2)
+    c = np.array([[9.999992098543, 17.156616601185, 2.843383398815],
+                  [14.067420751457, 18.40776428652, 1.59223571348],
+                  [12.045837790535, 19.247583961025, 0.752416038973],
+                  [10.805040476186, 19.471757721643, 0.528242278357],
+                  [12.284117901923, 19.476474517257, 1.984835800285],
+                  [12.284117901923, 18.015164199713, 0.523525482743],
+                  [13.061329951161, 19.612996475867, 0.387003524133],
+                  [11.187251957272, 19.661786721435, 1.282263892596],
+                  [11.18725195727, 18.717736107404, 0.338213278565]])
+    r = np.array([2.843383398615, 1.5922357132799392, 0.7524160387563907, 0.5282422781569678,
+                  0.5235254825430005, 0.5235254825428615, 0.38700352393299997, 0.33821327836456616,
+                  0.3382132783638201])
+    d = voronoi.build(c, r)
+    assert_same_vertices(d, c, r)
+    gap = np.linalg.norm(c[None] - d.vertex_centers[:, None], axis=2) - r[None] - d.vertex_radii[:, None]
+    assert gap.min() > -1e-9
