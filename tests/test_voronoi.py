@@ -754,3 +754,17 @@ def test_slide_plane_nearly_perpendicular_to_the_centres_plane():
     assert_same_vertices(d, c, r)
     gap = np.linalg.norm(c[None] - d.vertex_centers[:, None], axis=2) - r[None] - d.vertex_radii[:, None]
     assert gap.min() > -1e-9
+
+
+def test_run_away_tracing_restarts_and_ends():
+    # a box packing (Box 20, rmin 0.3, rmax 3) less a tenth of its balls: a seed started inside a
+    # ball of the packing, and tracing on from the spheres it met (each a ball touching its
+    # neighbours taken for an empty sphere) never ended: over a million "vertices" after minutes.
+    # The build detects the run-away and restarts keeping only empty hits
+    c, r = read_balls(Path(__file__).parent / "data" / "packing_box20_minus_tenth_2672.xyzr")
+    d = voronoi.build(c, r)
+    assert d.stats.get("runaway_restart") is True
+    assert 7000 < len(d.vertex_radii) < 9000
+    gap = min(float((np.linalg.norm(c[None] - d.vertex_centers[k:k + 500, None], axis=2) - r[None]
+                     - d.vertex_radii[k:k + 500, None]).min()) for k in range(0, len(d.vertex_radii), 500))
+    assert gap > -1e-6

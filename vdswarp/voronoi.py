@@ -516,6 +516,7 @@ class _Builder:
         self.r_guess = 0.5 * self.grid.spacing
         self.t_far = float(K.FAR_FACTOR) * self.grid.r_all  # the far radius
         self.work = {}
+        self.filter_hits = False  # set when a build restarts after a run-away (_Runaway)
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
             rk = np.arange(self.n) if rank is None else rank
@@ -646,7 +647,19 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
     b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress, rank=perm)
     seed_pairs, triples, p, t = b.seeds()
     identity = bool((perm == np.arange(n)).all())
-    d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
+    try:
+        d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
+    except _Runaway:
+        # a trace started in a sphere a ball is inside (a root missed in a near-degenerate
+        # system: balls of a packing touching many others) and tracing on from the spheres it met
+        # never ended (a box packing less a tenth of its balls: a million "vertices"). Again,
+        # keeping only hits that are empty spheres: it ends, but the diagram can lack the
+        # vertices and edges of those traces (``stats["runaway_restart"]``; README limits)
+        b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress, rank=perm)
+        b.filter_hits = True
+        seed_pairs, triples, p, t = b.seeds()
+        d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
+        d.stats["runaway_restart"] = True
     if not identity:
         d = _unpermute(d, perm, c, r)
     d.threads = threads
@@ -816,8 +829,40 @@ _BUILD_PERM_MIN = 32_768  # and build (see _spatial_order)
 CHUNK_K = 8
 
 
+class _Runaway(Exception):
+    """The vertex table outgrew any diagram of these balls (see :func:`_trace_all`)."""
+
+
+#: table rows per ball beyond which tracing has run away (random sets ~7, a cubic lattice ~30)
+_RUNAWAY_PER_BALL = 64
+
+
+def _entered_hits(b: _Builder, e, p, t) -> np.ndarray:
+    """Rows of the traces that met a ball (e >= 0) whose sphere (p, t) another ball enters by more
+    than 1e-7 x (r_max + |t|): not a vertex. A trace assumes an empty start; one that started in a
+    sphere a ball is inside (a root missed in a near-degenerate system) meets such spheres."""
+    h = np.nonzero(e >= 0)[0]
+    if len(h) == 0:
+        return h
+    d = b.device
+    bad = wp.zeros(len(h), dtype=int, device=d)
+    _launch_parts(K.vertices_entered, len(h), [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
+                  wp.array(p[h], dtype=wp.vec3d, device=d), wp.array(t[h], dtype=wp.float64, device=d),
+                  1.0e-7, bad], (6, 7, 9), d, b.threads)
+    return h[bad.numpy() != 0]
+
+
 def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples, e, p, t, f):
-    """Add the traces of the half-edges (vertex ``vq``, ``triples``): the vertices met and the edges."""
+    """Add the traces of the half-edges (vertex ``vq``, ``triples``): the vertices met and the edges.
+    With ``b.filter_hits`` (a build restarted after a run-away) a trace that met a non-vertex
+    (:func:`_entered_hits`) adds neither vertex nor edge."""
+    if b.filter_hits:
+        drop = _entered_hits(b, e, p, t)
+        if len(drop):
+            b.work["entered_hits"] = b.work.get("entered_hits", 0) + len(drop)
+            keep = np.ones(len(e), dtype=bool)
+            keep[drop] = False
+            vq, triples, e, p, t, f = vq[keep], triples[keep], e[keep], p[keep], t[keep], f[keep]
     hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
     # the arc is also the edge of w that leaves out e: mark it traced
     eslot = np.argmax(qc == e[hit][:, None], axis=1)
@@ -899,6 +944,12 @@ def _trace_all(
             e[again], p[again], t[again], f[again] = e2, p2, t2, f2
             open_free.append(seed_triples[again[e2 < 0]])
         closed.append(seed_triples[miss & ((f & 4) != 0) & ((f & 32) == 0) & (e < 0)])
+        if b.filter_hits:
+            drop = _entered_hits(b, e, p, t)
+            if len(drop):
+                b.work["entered_hits"] = b.work.get("entered_hits", 0) + len(drop)
+                e = e.copy()
+                e[drop] = -1  # a seed from a non-empty start: no vertex (the seed pair stays a face)
         b.add_hits(table, seed_triples, e, p, t, f)
     if pretraced is not None and len(pretraced[0]):
         rows, slots, ptri, pe, pp2, pt2, pf = pretraced
@@ -969,6 +1020,8 @@ def _trace_all(
             ht[inr] = hint_t[vq[inr], slot[inr]]
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
         _record_traces(b, table, edge_rec, vq, triples, e, p, t, f)
+        if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
+            raise _Runaway()
     b.rounds = rounds
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
@@ -1126,12 +1179,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     # trace, which assumes an empty start, then meets a sphere that ball is inside. Such a
     # crossing has no edge: its hit is dropped (it seeded a run-away of non-empty vertices)
     if (e >= 0).any():
-        h = np.nonzero(e >= 0)[0]
-        bad = wp.zeros(len(h), dtype=int, device=d)
-        _launch(K.vertices_entered, len(h), [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
-                wp.array(p[h], dtype=wp.vec3d, device=d), wp.array(t[h], dtype=wp.float64, device=d),
-                1.0e-7, bad], d)
-        drop = h[bad.numpy() != 0]
+        drop = _entered_hits(b, e, p, t)
         if len(drop):
             keep = np.ones(len(ft), dtype=bool)
             keep[drop] = False
@@ -1427,7 +1475,10 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
     seed_mask &= ~hid
     seed_pairs, st, sp, stt = b.seeds(np.nonzero(seed_mask)[0])
     prior = (d.vertex_balls[kept], d.vertex_centers[kept], d.vertex_radii[kept], queued)
-    return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start, kept_edges=kept_edges, first_new=n0)
+    try:
+        return _trace_all(b, seed_pairs, st, sp, stt, prior, t_start, kept_edges=kept_edges, first_new=n0)
+    except _Runaway:
+        return build(c, r, device=d.device, threads=d.threads)  # (see build)
 
 
 def _update(d: Diagram, new_centers, new_radii) -> Diagram:
@@ -1463,6 +1514,20 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     # large sets: work on the balls in grid order (cache locality, as build; 100k: 10.6 -> 10.0 s),
     # report in the caller's order; below that the permutation costs more than it saves
     perm = _spatial_order(c) if n >= _UPDATE_PERM_MIN else np.arange(n)
+    try:
+        out = _update_permuted(d, c, r, perm, t_start)
+    except _Runaway:
+        return build(c, r, device=d.device, threads=d.threads)  # (see build)
+    if (out.vertex_degree > 4).any():
+        return build(c, r, device=d.device, threads=d.threads)
+    out.threads = d.threads
+    out.seconds = time.perf_counter() - t_start
+    return out
+
+
+def _update_permuted(d: Diagram, c, r, perm, t_start) -> Diagram:
+    """:func:`_update_sorted` on the balls in the order ``perm``, reported in the caller's order."""
+    n = len(r)
     if (perm == np.arange(n)).all():
         out = _update_sorted(d, c, r, d.device, d.threads, t_start, sort=True)
     else:
@@ -1473,10 +1538,6 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
                               edge_balls=np.sort(inv[d.edge_balls], axis=1), edge_vertices=d.edge_vertices)
         out = _unpermute(_update_sorted(old, c[perm], r[perm], d.device, d.threads, t_start, sort=False, rank=perm),
                          perm, c, r)
-    if (out.vertex_degree > 4).any():
-        return build(c, r, device=d.device, threads=d.threads)
-    out.threads = d.threads
-    out.seconds = time.perf_counter() - t_start
     return out
 
 
