@@ -909,6 +909,16 @@ def arc_candidate(
 
 
 @wp.func
+def pieces_before(best: wp.float64, margin: wp.float64, D: wp.float64, D_lo: wp.float64, sgl: wp.float64) -> int:
+    """The last piece (0..3) of the segment [D_lo, D] (pieces of sgl / 4) that holds ``best +
+    margin``; 4 when that lies past D (no root in the segment yet)."""
+    early_end = best + margin
+    if early_end < D:
+        return wp.clamp(int(wp.floor((early_end - D_lo) / (wp.float64(0.25) * sgl))), 0, 3)
+    return 4
+
+
+@wp.func
 def offer_roots(
     rs: RootSearch, tri: Trisector, A: wp.vec3d, ra: wp.float64, E: wp.vec3d, re: wp.float64, e: int,
     rmin3: wp.float64, excl: int, s0: wp.float64, dir: wp.float64, sc: wp.float64, eps_s: wp.float64,
@@ -1233,12 +1243,8 @@ def trace_edge(
         # a root found in this segment, in piece kmax: a ball that enters no piece up to kmax (a
         # margin past the root) cannot come first, nor be a second root within the degenerate
         # window, nor enter the tail first (past D, except for rtail) -- it is not solved
-        kmax = int(3)
-        root_in = bool(False)
-        early_end = rs.best + wp.float64(4.0) * eps_s * sc
-        if early_end < D:
-            root_in = True
-            kmax = wp.clamp(int(wp.floor((early_end - D_lo) / (wp.float64(0.25) * sgl))), 0, 3)
+        margin = wp.float64(4.0) * eps_s * sc
+        kmax = pieces_before(rs.best, margin, D, D_lo, sgl)
         for kb in range(bk0, bk1 + 1):
           for jb in range(bj0, bj1 + 1):
             for ib in range(bi0, bi1 + 1):
@@ -1303,8 +1309,8 @@ def trace_edge(
                         if in_arc and in_ball(SU, E, re):
                             cand = arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
                                                  big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
-                                                 kmax)
-                        if root_in:
+                                                 wp.min(kmax, 3))
+                        if kmax < 4:
                             if not rtail:
                                 in_tail = False  # the tail lies past D (rtail: its wedge covers [0, D])
                         if not cand and in_tail:
@@ -1317,10 +1323,7 @@ def trace_edge(
                         if not cand:
                             continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
-                        early_end = rs.best + wp.float64(4.0) * eps_s * sc
-                        if early_end < D:
-                            root_in = True
-                            kmax = wp.clamp(int(wp.floor((early_end - D_lo) / (wp.float64(0.25) * sgl))), 0, 3)
+                        kmax = pieces_before(rs.best, margin, D, D_lo, sgl)
         res.nsolve = rs.nsolve
         if verify:
             # no other ball up to (a little past) the expected end, and the arc stays below the

@@ -580,6 +580,19 @@ class _Builder:
         qo, ro, po, to = (o.numpy() for o in outs)
         return qo.astype(np.int64), ro.astype(np.int64), po, to
 
+    def entered(self, p, t, tol, first_new=0) -> np.ndarray:
+        """:func:`K.vertices_entered`: mask of the spheres (p (m, 3), t (m,)) that an active ball of
+        index >= ``first_new`` enters by more than ``tol`` x (r_max + |t|)."""
+        m = len(t)
+        if m == 0:
+            return np.zeros(0, dtype=bool)
+        d = self.device
+        out = wp.zeros(m, dtype=int, device=d)
+        _launch_parts(K.vertices_entered, m, [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax,
+                      first_new, wp.array(p, dtype=wp.vec3d, device=d), wp.array(t, dtype=wp.float64, device=d),
+                      tol, out], (6, 7, 9), d, self.threads)
+        return out.numpy() != 0
+
     def add_hits(self, table, triples, e, p, t, f):
         """Canonicalise the vertices the traces of ``triples`` met (ball e >= 0) and add them to
         ``table``. Returns (hit mask, sorted quadruples, ids, is_new)."""
@@ -644,22 +657,23 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
     threads = _resolve_threads(threads, device)
     # work on the balls sorted along the grid (cache locality), report in the caller's order
     perm = _spatial_order(c) if n >= _BUILD_PERM_MIN else np.arange(n)
-    b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress, rank=perm)
-    seed_pairs, triples, p, t = b.seeds()
     identity = bool((perm == np.arange(n)).all())
-    try:
-        d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
-    except _Runaway:
-        # a trace started in a sphere a ball is inside (a root missed in a near-degenerate
-        # system: balls of a packing touching many others) and tracing on from the spheres it met
-        # never ended (a box packing less a tenth of its balls: a million "vertices"). Again,
-        # keeping only hits that are empty spheres: it ends, but the diagram can lack the
-        # vertices and edges of those traces (``stats["runaway_restart"]``; README limits)
+    # a run-away (_Runaway: a trace started in a sphere a ball is inside, a root missed in a
+    # near-degenerate system -- balls of a packing touching many others -- and tracing on from the
+    # spheres it met never ended: a box packing less a tenth of its balls gave a million
+    # "vertices") restarts keeping only hits that are empty spheres; that ends, but the diagram
+    # can lack the vertices and edges of those traces (``stats["runaway_restart"]``; README limits)
+    for restart in (False, True):
         b = _Builder(c[perm], r[perm], device, threads=threads, progress=progress, rank=perm)
-        b.filter_hits = True
+        b.filter_hits = restart
         seed_pairs, triples, p, t = b.seeds()
-        d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
-        d.stats["runaway_restart"] = True
+        try:
+            d = _trace_all(b, seed_pairs, triples, p, t, None, t_start, sort=identity)
+        except _Runaway:
+            continue
+        if restart:
+            d.stats["runaway_restart"] = True
+        break
     if not identity:
         d = _unpermute(d, perm, c, r)
     d.threads = threads
@@ -837,19 +851,16 @@ class _Runaway(Exception):
 _RUNAWAY_PER_BALL = 64
 
 
-def _entered_hits(b: _Builder, e, p, t) -> np.ndarray:
+def _entered_hits(b: _Builder, e, p, t, count: str) -> np.ndarray:
     """Rows of the traces that met a ball (e >= 0) whose sphere (p, t) another ball enters by more
     than 1e-7 x (r_max + |t|): not a vertex. A trace assumes an empty start; one that started in a
-    sphere a ball is inside (a root missed in a near-degenerate system) meets such spheres."""
+    sphere a ball is inside (a root missed in a near-degenerate system) meets such spheres. Their
+    number is added to ``b.work[count]``."""
     h = np.nonzero(e >= 0)[0]
-    if len(h) == 0:
-        return h
-    d = b.device
-    bad = wp.zeros(len(h), dtype=int, device=d)
-    _launch_parts(K.vertices_entered, len(h), [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0,
-                  wp.array(p[h], dtype=wp.vec3d, device=d), wp.array(t[h], dtype=wp.float64, device=d),
-                  1.0e-7, bad], (6, 7, 9), d, b.threads)
-    return h[bad.numpy() != 0]
+    drop = h[b.entered(p[h], t[h], 1.0e-7)]
+    if len(drop):
+        b.work[count] = b.work.get(count, 0) + len(drop)
+    return drop
 
 
 def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples, e, p, t, f):
@@ -857,9 +868,8 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
     With ``b.filter_hits`` (a build restarted after a run-away) a trace that met a non-vertex
     (:func:`_entered_hits`) adds neither vertex nor edge."""
     if b.filter_hits:
-        drop = _entered_hits(b, e, p, t)
+        drop = _entered_hits(b, e, p, t, "entered_hits")
         if len(drop):
-            b.work["entered_hits"] = b.work.get("entered_hits", 0) + len(drop)
             keep = np.ones(len(e), dtype=bool)
             keep[drop] = False
             vq, triples, e, p, t, f = vq[keep], triples[keep], e[keep], p[keep], t[keep], f[keep]
@@ -945,9 +955,8 @@ def _trace_all(
             open_free.append(seed_triples[again[e2 < 0]])
         closed.append(seed_triples[miss & ((f & 4) != 0) & ((f & 32) == 0) & (e < 0)])
         if b.filter_hits:
-            drop = _entered_hits(b, e, p, t)
+            drop = _entered_hits(b, e, p, t, "entered_hits")
             if len(drop):
-                b.work["entered_hits"] = b.work.get("entered_hits", 0) + len(drop)
                 e = e.copy()
                 e[drop] = -1  # a seed from a non-empty start: no vertex (the seed pair stays a face)
         b.add_hits(table, seed_triples, e, p, t, f)
@@ -1179,11 +1188,10 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     # trace, which assumes an empty start, then meets a sphere that ball is inside. Such a
     # crossing has no edge: its hit is dropped (it seeded a run-away of non-empty vertices)
     if (e >= 0).any():
-        drop = _entered_hits(b, e, p, t)
+        drop = _entered_hits(b, e, p, t, "far_spurious")
         if len(drop):
             keep = np.ones(len(ft), dtype=bool)
             keep[drop] = False
-            b.work["far_spurious"] = len(drop)
             ft, e, p, t, f = ft[keep], e[keep], p[keep], t[keep], f[keep]
     hit, _, ids, is_new = b.add_hits(table, ft, e, p, t, f)
     b.work["far_traced"] = len(ft)
@@ -1398,11 +1406,7 @@ def _edgeless_faces(b: _Builder, seed_pairs: np.ndarray, vertex_balls: np.ndarra
     dist = np.linalg.norm(u, axis=1)
     gap = dist - b.r[i] - b.r[k]
     p = b.c[i] + ((b.r[i] + 0.5 * gap) / np.maximum(dist, 1e-300))[:, None] * u
-    entered = wp.zeros(len(i), dtype=int, device=d)
-    _launch_parts(K.vertices_entered, len(i), [
-        b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0, wp.array(p, dtype=wp.vec3d, device=d),
-        wp.array(0.5 * gap, dtype=wp.float64, device=d), 1.0e-12, entered], (6, 7, 9), d, b.threads)
-    ok = entered.numpy() == 0
+    ok = ~b.entered(p, 0.5 * gap, 1.0e-12)
     return i[ok], k[ok]
 
 
@@ -1442,17 +1446,7 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
         return build(c, r, device=d.device, threads=d.threads)
     b = _Builder(c, r, d.device, threads=d.threads)
     hid = b.hidden_by >= 0
-    V = len(d.vertex_radii)
-    entered = wp.zeros(V, dtype=int, device=b.device)
-    _launch(
-        K.vertices_entered,
-        V,
-        [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, n0,
-         wp.array(d.vertex_centers, dtype=wp.vec3d, device=b.device),
-         wp.array(d.vertex_radii, dtype=wp.float64, device=b.device), 1.0e-12, entered],
-        b.device,
-    )
-    removed = (entered.numpy() != 0) | hid[d.vertex_balls].any(axis=1)
+    removed = b.entered(d.vertex_centers, d.vertex_radii, 1.0e-12, first_new=n0) | hid[d.vertex_balls].any(axis=1)
     kept = ~removed
     he = _half_edges(d)
     far_ok = np.where(he >= 0, kept[np.maximum(he, 0)], False)
@@ -1593,15 +1587,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     dup = np.zeros(len(pq), dtype=bool)
     dup[o[1:][same]] = True
     dup[o[:-1][same]] = True
-    entered = wp.zeros(len(pq), dtype=int, device=b.device)
-    _launch_parts(
-        K.vertices_entered,
-        len(pq),
-        [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax, 0, wp.array(pp, dtype=wp.vec3d, device=b.device),
-         wp.array(pt, dtype=wp.float64, device=b.device), 1.0e-12, entered],
-        (6, 7, 9), b.device, b.threads,
-    )
-    ok = (entered.numpy() == 0) & (proot >= 0) & ~dup
+    ok = ~b.entered(pp, pt, 1.0e-12) & (proot >= 0) & ~dup
     # prior index of each old vertex row (-1: not kept)
     pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
