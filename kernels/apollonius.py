@@ -2488,6 +2488,39 @@ def far_hit(
 
 
 @wp.func
+def far_before(
+    X: wp.vec3d, rx: wp.float64, A: wp.vec3d, ra: wp.float64, m: wp.vec3d, e1: wp.vec3d, e2: wp.vec3d,
+    rho: wp.float64, T: wp.float64, dir: wp.float64, cb: wp.float64, sb: wp.float64,
+) -> bool:
+    """Can ball (X, rx) enter the rolling sphere of :func:`far_hit` at an angle (along dir) in
+    [0, beta], cos(beta) = cb, sin(beta) = sb? Conservative (round-off says yes), and cheap: no
+    trigonometry. In the rolled angle phi the ball is inside iff f(phi) = Ax cos(phi) + dir Bx
+    sin(phi) < Cx; the minimum of f over [0, beta] is at an end or, where the sector holds the
+    direction -(Ax, dir Bx), -R. Unlike the slack-rate bound it stays tight when beta is large
+    (an arc turning round the rim of a flat bed, where that bound let every ball through)."""
+    two = wp.float64(2.0)
+    Ax = two * rho * wp.dot(m - X, e1)
+    Bx = dir * two * rho * wp.dot(m - X, e2)
+    Cx = (rx - ra) * (rx + ra + two * T) - wp.dot(A - X, two * m - A - X)
+    R = wp.sqrt(Ax * Ax + Bx * Bx)
+    tol = wp.float64(1.0e-9) * (wp.abs(Cx) + R + wp.abs(rx - ra) * (rx + ra + two * T))
+    lim = Cx + tol
+    f_end = Ax * cb + Bx * sb
+    if Ax < lim or f_end < lim:
+        return True
+    if -R >= lim:
+        return False
+    # is the minimum's direction v = -(Ax, Bx) / R within the sector [0, beta] (generously)?
+    vx = -Ax
+    vy = -Bx
+    eps = wp.float64(1.0e-9) * R
+    cr = vx * sb - vy * cb  # >= 0: the end of the sector is counter-clockwise of v
+    if sb >= wp.float64(0.0):  # beta <= pi
+        return vy >= -eps and cr >= -eps
+    return not (cr < -eps and vy < -eps)  # beta > pi: not inside the open sector (beta, 2 pi)
+
+
+@wp.func
 def far_rate_w(lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, u: wp.vec3d) -> wp.float64:
     """An upper bound of the distance from the axis (A, unit u) over the box [lo, hi]."""
     dc = wp.float64(0.5) * (lo + hi) - A
@@ -2518,7 +2551,10 @@ def walk_far_arcs(
     Certificate: while a ball is outside the rolling sphere its slack changes at most at the rate
     w (1 + ra / T) per radian, w = the ball's distance from the a-b axis, so a block of the grid
     whose slack at the start exceeds best x that rate cannot hold the first ball. Blocks near the
-    start sphere go first (a good best early), then all blocks under that bound."""
+    start sphere go first (a good best early), then all blocks under that bound. That bound is
+    weak for large angles (an arc turning round the rim of a flat bed), so blocks, cells and balls
+    also pass :func:`far_before` (exact up to a generous round-off margin, no trigonometry) before
+    a ball's angle is solved: a bed of 10k balls on a plane solved ~195 angles per arc, now ~1."""
     tid = wp.tid()
     i = tid / 3
     k = tid - 3 * i
@@ -2576,6 +2612,11 @@ def walk_far_arcs(
             best_x = x
     rate_f = wp.float64(1.0) + ra / T
     near = wp.float64(4.0) * (rmax + g.h)
+    cb = wp.float64(1.0)
+    sb = wp.float64(0.0)
+    if best < F64_INF:
+        cb = wp.cos(best)
+        sb = wp.sin(best)
     nbx = (g.nx + 3) / 4
     nby = (g.ny + 3) / 4
     nbz = (g.nz + 3) / 4
@@ -2596,6 +2637,11 @@ def walk_far_arcs(
                         continue
                     if slack > best * far_rate_w(blo, bhi, A, u) * rate_f:
                         continue
+                    if best < F64_INF:
+                        # the block's ball box as one ball round its centre: never met before best
+                        if not far_before(wp.float64(0.5) * (blo + bhi), wp.float64(0.5) * wp.length(bhi - blo), A,
+                                          ra, m, e1, e2, rho, T, dir, cb, sb):
+                            continue
                     for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
                         for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
                             for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
@@ -2607,20 +2653,25 @@ def walk_far_arcs(
                                 cs = wp.sqrt(box_dist2(clo, chi, P0)) - T
                                 if cs > best * far_rate_w(clo, chi, A, u) * rate_f:
                                     continue
+                                if best < F64_INF:
+                                    if not far_before(wp.float64(0.5) * (clo + chi), wp.float64(0.5) * wp.length(chi - clo),
+                                                      A, ra, m, e1, e2, rho, T, dir, cb, sb):
+                                        continue
                                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                                     x = g.cell_balls[q]
                                     if x == a or x == b or x == c or active[x] == 0:
                                         continue
                                     X = centers[x]
                                     rx = radii[x]
-                                    dx = X - A
-                                    wx = wp.length(dx - wp.dot(dx, u) * u) + rx
-                                    if wp.length(X - P0) - rx - T > best * wx * rate_f:
-                                        continue  # cannot be met before the best so far
+                                    if best < F64_INF:
+                                        if not far_before(X, rx, A, ra, m, e1, e2, rho, T, dir, cb, sb):
+                                            continue  # cannot be met before the best so far
                                     dl = far_hit(X, rx, A, ra, m, e1, e2, rho, T, dir)
                                     if dl < best:
                                         best = dl
                                         best_x = x
+                                        cb = wp.cos(best)
+                                        sb = wp.sin(best)
     if best_x < 0:
         return
     ph = dir * best
