@@ -265,6 +265,9 @@ def separate_gauss_seidel(
     touched: wp.array(dtype=int),
     x_ref: wp.array(dtype=wp.vec3d),
     clear: wp.array(dtype=wp.float64),
+    adj_off: wp.array(dtype=int),
+    adj: wp.array(dtype=int),
+    dirty: wp.array(dtype=int),
     result: wp.array(dtype=int),
 ):
     """Step 4b, launched with ``dim=1``: projected Gauss-Seidel push-apart over all ``pairs``.
@@ -279,7 +282,10 @@ def separate_gauss_seidel(
     within the clearance ``wall_clearance`` measured at the sweep start); when the walls move one
     ball of the pair the other takes the rest of the push (up to 4 times). Sweeps repeat until one
     changes nothing (then every pair is certified at the final positions) or ``max_iter`` ran.
-    ``x_ref`` and ``clear`` (n) are scratch.
+    A sweep tests only the pairs with a ball moved since their last test (``dirty``): a pair
+    whose balls stayed put since it was found apart is apart still, so the result is that of
+    testing every pair every sweep (the late sweeps of a settling heap move few balls).
+    ``x_ref``, ``clear`` (n), ``adj_off`` (n + 1), ``adj`` (2 f) and ``dirty`` (f) are scratch.
 
     ``result`` (4): wall evaluations, pushes, sweeps that moved a ball, 1 if converged.
     """
@@ -297,11 +303,31 @@ def separate_gauss_seidel(
             # 1% and an absolute 1e-9 m below the clearance: float32 rounding of the walls
             c = wp.float64(wall_clearance(wp.vec3(xa), r32[a], b, reach))
             clear[a] = c * wp.float64(0.99) - wp.float64(1.0e-9)
+    # the pairs of each ball (CSR, by counting), every pair to test
+    for a in range(n + 1):
+        adj_off[a] = 0
+    for k in range(f):
+        adj_off[pairs[k][0] + 1] += 1
+        adj_off[pairs[k][1] + 1] += 1
+        dirty[k] = 1
+    for a in range(n):
+        adj_off[a + 1] += adj_off[a]
+    for k in range(f):
+        for e in range(2):
+            a = pairs[k][e]
+            adj[adj_off[a]] = k
+            adj_off[a] += 1
+    for a in range(n, 0, -1):
+        adj_off[a] = adj_off[a - 1]
+    adj_off[0] = 0
     it = int(0)  # noqa: UP018 (a dynamic Warp variable)
     conv = int(0)  # noqa: UP018 (a dynamic Warp variable)
     while it < max_iter:
         nact = int(0)  # noqa: UP018 (a dynamic Warp variable)
         for k in range(f):
+            if dirty[k] == 0:
+                continue
+            dirty[k] = 0
             i = pairs[k][0]
             j = pairs[k][1]
             xi = x[i]
@@ -361,6 +387,11 @@ def separate_gauss_seidel(
                         xj = xj - nrm * (s * wj)
                 x[i] = xi
                 x[j] = xj
+                # every pair of the two balls is tested again (this one too; later ones this sweep)
+                for q in range(adj_off[i], adj_off[i + 1]):
+                    dirty[adj[q]] = 1
+                for q in range(adj_off[j], adj_off[j + 1]):
+                    dirty[adj[q]] = 1
         if nact == 0:
             conv = 1
             break
