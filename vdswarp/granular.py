@@ -289,7 +289,11 @@ def candidate_pairs(diagram) -> np.ndarray:
     h = np.nonzero(hb >= 0)[0]
     if len(h):
         extra = np.sort(np.column_stack([h, hb[h]]), axis=1)
-        f = np.unique(np.concatenate([f, extra]), axis=0)
+        both = np.concatenate([f, extra])
+        m = max(len(hb), 1)
+        # one packed key per pair: np.unique(axis=0) on rows costs ~10x more
+        key = np.unique(both[:, 0] * m + both[:, 1])
+        f = np.column_stack([key // m, key % m])
     return f
 
 
@@ -789,6 +793,7 @@ class GranularSolver:
         missed = 0
         created = 0
         reverted = 0
+        known = None  # sorted pair keys of ``pairs``
         iters = info["iterations"]
         contacts = info["contacts"]
         for outer in range(gp.max_outer + 2):
@@ -805,9 +810,14 @@ class GranularSolver:
             if len(cert) == 0:
                 break
             with T("resolve"):
-                known = _pair_keys(pairs, n)
-                new = cert[~np.isin(_pair_keys(cert, n), known)]
+                if known is None:
+                    known = np.sort(_pair_keys(pairs, n))  # sorted: one search per check, no np.isin sort
+                ck = _pair_keys(cert, n)
+                at = np.minimum(np.searchsorted(known, ck), max(len(known) - 1, 0))
+                new = cert[known[at] != ck] if len(known) else cert
                 if len(new):
+                    nk = np.sort(_pair_keys(new, n))
+                    known = np.insert(known, np.searchsorted(known, nk), nk)
                     # overlapping where the diagram was built but no face there (a third ball covers
                     # their common boundary), else the resolution's own moves made the contact
                     k = int((_overlaps(_round32(x1), r, new)[0] > tol).sum())
