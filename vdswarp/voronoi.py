@@ -339,6 +339,14 @@ def _csr_from_keys(n: int, key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return off, key - i * n
 
 
+def _key_order(hi: np.ndarray, lo: np.ndarray, lo_range: int) -> np.ndarray:
+    """Stable order of the keys (hi, lo) (non-negative, lo < lo_range): one argsort of a packed key
+    where hi * lo_range + lo fits in int64, else a two-key lexsort (~2x the cost)."""
+    if len(hi) and int(hi.max()) < (2**62) // max(lo_range, 1):
+        return np.argsort(hi * lo_range + lo, kind="stable")
+    return np.lexsort((lo, hi))
+
+
 def _vertex_key(q: np.ndarray, root: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(hi, lo) int64 key of canonical vertices: sorted quadruple q (m, 4) and root key (m,)."""
     return q[:, 0] * n + q[:, 1], (q[:, 2] * n + q[:, 3]) * 2 + root
@@ -390,7 +398,7 @@ class _VertexTable:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
         hi, lo = self._key(q, root)
         # dedup within the batch
-        order = np.lexsort((lo, hi))
+        order = _key_order(hi, lo, 2 * self.n * self.n)
         hs, ls = hi[order], lo[order]
         first = np.ones(m, dtype=bool)
         first[1:] = (hs[1:] != hs[:-1]) | (ls[1:] != ls[:-1])
@@ -703,9 +711,17 @@ def _vertex_order(vb: np.ndarray, vt: np.ndarray, n: int, vp: np.ndarray) -> np.
     then centre x, y, z: the two vertices of a quadruple with coplanar centres have one radius."""
     n = max(n, 1)
     k1, k0 = vb[:, 2] * n + vb[:, 3], vb[:, 0] * n + vb[:, 1]
-    o = np.lexsort((vt, k1, k0))
+    o = _key_order(k0, k1, n * n)
     if len(o) > 1:
         a, b = o[:-1], o[1:]
+        same_q = (k0[a] == k0[b]) & (k1[a] == k1[b])
+        if same_q.any():
+            # the few quadruples with two vertices: by radius within the quadruple
+            i = np.nonzero(same_q)[0]
+            sel = np.unique(np.concatenate([i, i + 1]))
+            sub = o[sel]
+            o[sel] = sub[np.lexsort((vt[sub], k1[sub], k0[sub]))]
+            a, b = o[:-1], o[1:]
         tie = np.nonzero((k0[a] == k0[b]) & (k1[a] == k1[b]) & (vt[a] == vt[b]))[0]
         if len(tie):
             sel = np.unique(np.concatenate([tie, tie + 1]))
@@ -1582,7 +1598,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
     # root: then neither is trusted (both are found again by tracing from their neighbours)
     hi, lo = _vertex_key(pq, np.maximum(proot, 0), max(n, 1))
-    o = np.lexsort((lo, hi))
+    o = _key_order(hi, lo, 2 * max(n, 1) ** 2)
     same = (hi[o][1:] == hi[o][:-1]) & (lo[o][1:] == lo[o][:-1])
     dup = np.zeros(len(pq), dtype=bool)
     dup[o[1:][same]] = True
