@@ -2098,8 +2098,9 @@ def canonicalize_vertices(
             res = wp.max(res, wp.abs(wp.length(pq - centers[q[k]]) - radii[q[k]] - tt))
         if res > wp.float64(1.0e-7) * (tri.scale + wp.abs(tt)):
             continue
-        # keep the best-conditioned of the four systems (smallest tangency residual);
-        # the choice depends only on the sorted quadruple, so it is canonical
+        # keep the first system whose tangency residual is at round-off (1e-12), else the
+        # best-conditioned of the four (smallest residual); the choice depends only on the sorted
+        # quadruple, so it is canonical
         # a polish, never a jump: in degenerate (cospherical) input a singular system's "root" can
         # be another sphere of a one-parameter family
         if wp.length(pq - p) + wp.abs(tt - t) > jump_tol * (tri.scale + wp.abs(t)):
@@ -2109,6 +2110,8 @@ def canonicalize_vertices(
             p_out[i] = pq
             t_out[i] = tt
             root_out[i] = rt
+        if best_res <= wp.float64(1.0e-12) * (tri.scale + wp.abs(tt)):
+            break  # a residual at round-off already (most vertices): this system is kept
 
 
 # ----------------------------------------------------------------------------------------------
