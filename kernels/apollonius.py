@@ -980,7 +980,10 @@ def offer_roots(
             tg = trisector_tangent(tri, tr, mr) * dir
             if wp.dot(ue - ua, tg) >= zero:
                 continue
-            dl = zero
+            # entering: ordered by its own parameter, never behind the start (several balls of
+            # a nearly degenerate sphere enter within the window: the first of them is the
+            # vertex, not the first offered)
+            dl = wp.max(dl, zero)
         if tr > t_far:
             continue  # beyond the far radius: at infinity
         if dl < out.best:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -666,6 +667,30 @@ def test_jittered_cubic_lattice_matches_brute_force(seed):
     assert (d.vertex_degree == 4).all()
     assert_same_vertices(d, c, r)
     assert _four_edge_ends(d)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 6, 8])
+def test_lattice_jittered_by_1e8_against_a_strict_oracle(seed):
+    # equal balls on a cubic lattice moved by 1e-8: the eight balls of a cell are cospherical to
+    # ~1e-8, so several balls' tangency roots fall within the trace's start window (1e-8). All of
+    # them used to count as "at the start" and the first offered won: vertices entered by a ball
+    # of their own cell (a wrong split of the cell) and true vertices missing. The oracle with a
+    # strict emptiness test (1e-12: its default 1e-9 accepts both splits) has one answer
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    c = 2.0 * g + rng.normal(scale=1e-8, size=g.shape)
+    r = np.full(len(g), 0.7)
+    d = voronoi.build(c, r)
+    q, _, _ = brute_vertices(c, r, tol=1e-12)
+    merged = [set(d.vertex_generators(v).tolist()) for v in np.nonzero(d.vertex_degree > 4)[0]]
+    ours = set(map(tuple, d.vertex_balls.tolist()))
+    missing = [k for k in map(tuple, q.tolist()) if k not in ours and not any(set(k) <= m for m in merged)]
+    assert not missing
+    for v in np.nonzero(d.vertex_degree == 4)[0]:
+        gap = np.linalg.norm(c - d.vertex_centers[v], axis=1) - r - d.vertex_radii[v]
+        assert np.delete(gap, d.vertex_balls[v]).min() > -1e-10, d.vertex_balls[v]
+    want = {x for row in q.tolist() for x in itertools.combinations(row, 2)}
+    assert want <= set(map(tuple, d.faces.tolist()))
 
 
 def test_nearly_collinear_balls_keep_their_big_vertices():
