@@ -8,6 +8,7 @@ alone is no failure), when the hidden balls differ, or when a non-degenerate ver
 exactly four edges. Separately: sets where a neighbour pair of an oracle vertex is not a face.
 
     python benchmarks/stress_voronoi.py --sets 50 --seed 1
+    python benchmarks/stress_voronoi.py --sets 40 --seed 1 --oracle-tol 1e-12   # strict oracle
 
 ``--update A1,A2,...``: instead, ``Diagram.update`` against ``build`` of the moved set (moves of
 A x the median radius per ball, every third set also translated by about one radius): a set
@@ -113,13 +114,13 @@ def lost_pairs(d, q):
     return len(want - set(map(tuple, d.faces.tolist())))
 
 
-def failed(c, r):
+def failed(c, r, oracle_tol=1e-9):
     """(reason or "", lost neighbour pairs)."""
     d = voronoi.build(c, r)
     hid = hidden_mask(c, r)
     if not np.array_equal(d.hidden, hid):
         return "hidden", 0
-    q, _, _ = brute_vertices(c, r)
+    q, _, _ = brute_vertices(c, r, tol=oracle_tol)
     lost = lost_pairs(d, q)
     ours, theirs = {}, {}
     for i, k in enumerate(map(tuple, d.vertex_balls.tolist())):
@@ -169,6 +170,10 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--regimes", nargs="*", default=REGIMES)
     ap.add_argument("--update", default="", help="compare update with build for these move amplitudes")
+    ap.add_argument("--oracle-tol", type=float, default=1e-9,
+                    help="the oracle's emptiness tolerance (relative to the extent); near a degeneracy the "
+                         "default also accepts spheres a ball enters by up to it (both splits of a nearly "
+                         "cospherical cell): 1e-12 gives the oracle one answer there")
     a = ap.parse_args()
     if a.update:
         amps = [float(x) for x in a.update.split(",")]
@@ -186,7 +191,7 @@ def main() -> int:
         lost_sets = 0
         for _ in range(a.sets):
             c, r = make(reg, rng, int(rng.integers(6, 32)))
-            why, lost = failed(c, r)
+            why, lost = failed(c, r, a.oracle_tol)
             lost_sets += lost > 0
             if why:
                 reasons[why] = reasons.get(why, 0) + 1

@@ -43,11 +43,13 @@ Degenerate input (five or more balls tangent to one empty sphere, as on cubic or
 tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
 reports each distinct empty sphere once, with all its generators (``vertex_generators``) and its
 four smallest generator indices in ``vertex_balls``; ``vertex_degree`` > 4 marks such a vertex.
-Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same sphere. Known limit:
-input close to a degeneracy but not on it -- a lattice perturbed by 1e-9..1e-6 -- is near or below
-the tracing's resolution (1e-8 relative): some of its nearly coincident vertices can be missing,
-sometimes with the neighbour pairs of their tiny faces (``benchmarks/stress_voronoi.py`` measures
-how often); exact degeneracies are handled.
+Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same sphere. Input close to
+a degeneracy but not on it (a lattice moved by 1e-6..1e-9) puts several balls' tangency roots
+within the trace's start window (1e-8 relative); those that enter are taken in the order of their
+own parameters, so the first of them is the next vertex: equal balls on cubic lattices so moved
+give exactly the Delaunay tetrahedra of qhull (``benchmarks/lattice_vs_qhull.py``). Left: near
+rank-2 systems (four nearly cocircular balls of nearly equal radii in a plane: a near one-parameter
+family of tangent spheres) and packings less some of their balls (below).
 
 Far radius: an empty sphere larger than 10^4 times the extent of the ball set (``r_all``, the
 diagonal of the centres' box plus twice the largest radius) is numerically a half-space in float64 (its tangency
