@@ -10,6 +10,7 @@ from vdswarp.granular import (
     GranularSolver,
     candidate_pairs,
     granular_sph_params,
+    _separate,
     resolve_overlaps,
     update_diagram,
 )
@@ -206,3 +207,57 @@ def test_balls_resting_on_the_floor_keep_no_bounce_velocity():
     floor = x[:, 2] <= r + 1e-6
     assert floor.sum() > 30
     assert np.abs(v[floor]).max() < 1e-3
+
+
+def _reference_separate(x, r, im, pairs, tol, gap, omega, max_iter, shock_sweeps, up):
+    """Projected Gauss-Seidel as documented in ``separate_gauss_seidel`` (no walls, none pinned),
+    every pair tested every sweep: the oracle for the kernel, which tests only pairs whose balls
+    moved since their last test."""
+    x = x.copy()
+    r32 = lambda v: v.astype(np.float32).astype(np.float64)  # noqa: E731
+    touched = np.zeros(len(pairs), dtype=bool)
+    it = 0
+    while it < max_iter:
+        nact = 0
+        for k, (i, j) in enumerate(pairs):
+            rs = r[i] + r[j]
+            if rs - np.linalg.norm(r32(x[i]) - r32(x[j])) > tol:
+                nact += 1
+                touched[k] = True
+                q = x[i] - x[j]
+                d = np.linalg.norm(q)
+                nrm = q / d if d > 0 else np.array([0.0, 0.0, 1.0])
+                depth = max(rs - d, 0.0) + gap
+                wi, wj = im[i], im[j]
+                if it < shock_sweeps:
+                    hi, hj = x[i] @ up, x[j] @ up
+                    if hi < hj and wj > 0:
+                        wi = 0.0
+                    elif hj < hi and wi > 0:
+                        wj = 0.0
+                s = omega * depth / (wi + wj)
+                x[i] = x[i] + nrm * (s * wi)
+                x[j] = x[j] - nrm * (s * wj)
+        if nact == 0:
+            return x, touched, it, True
+        it += 1
+    return x, touched, it, False
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_separation_skipping_unmoved_pairs_equals_full_sweeps(seed):
+    rng = np.random.default_rng(seed)
+    n = 80
+    x = rng.uniform(0.0, 1.0, (n, 3)) * [0.25, 0.25, 0.5]
+    r = rng.uniform(0.02, 0.04, n)
+    im = 1.0 / rng.uniform(0.5, 2.0, n)
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    i, j = np.nonzero(np.triu(d < 2.5 * (r[:, None] + r[None]), 1))
+    pairs = np.column_stack([i, j])
+    up = np.array([0.0, 0.0, 1.0])
+    tol, gap = 1e-9, 1e-7
+    got = _separate(x, r, im, pairs, tol, gap, 300, omega=1.0, up=up, shock_sweeps=5)
+    want = _reference_separate(x, r, im, pairs, 0.5 * tol, gap, 1.0, 300, 5, up)  # _separate's margin
+    assert want[3] and got[3] and got[2] == want[2] > 3  # converged, same number of sweeps
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
