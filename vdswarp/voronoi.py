@@ -902,7 +902,7 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
 
 def _trace_all(
     b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None,
-    pretraced=None, hints=None, sort=True,
+    pretraced=None, hints=None, sort=True, chunk=True,
 ) -> Diagram:
     """Seed vertices (from seed edge points and/or prior vertices), then trace all edges.
 
@@ -914,6 +914,9 @@ def _trace_all(
     ``pretraced`` = (rows, slots, triples, e, p, t, flags): traces of prior half-edges already done
     (by the caller; those half-edges must be queued). ``hints`` = (rows, slots, p (h, 3), t (h,)):
     the expected far end of some prior half-edges, used to bound their first trace segment.
+    ``chunk``: trace a large frontier an eighth at a time (build: the two half-edges of one edge
+    are seldom traced in one round, -18% traces); an update's frontier, mostly half-edges of new
+    vertices next to known ones, is traced whole (fewer rounds, 3% more traces: 0.53 -> 0.50 s).
     """
     n = b.n
     table = _VertexTable(n)
@@ -1026,7 +1029,7 @@ def _trace_all(
             continue
         rounds += 1
         _report_progress(b, rounds, len(table.t), t_start)
-        if len(vq) > CHUNK_MIN:
+        if chunk and len(vq) > CHUNK_MIN:
             cls = ((vq * 2654435761) >> 7) % CHUNK_K
             sel = cls == (rounds % CHUNK_K)
             if not sel.any():
@@ -1652,4 +1655,4 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
                  np.concatenate([hints[2], np.zeros((len(ui), 3))]),
                  np.concatenate([hints[3], np.full(len(ui), -1.0e300)]))
     return _trace_all(b, seed_pairs, st, sp, stt, (kq, kp, kt, queued, kroot), t_start, kept_edges=kept,
-                      pretraced=pretraced, hints=hints, sort=sort)
+                      pretraced=pretraced, hints=hints, sort=sort, chunk=False)
