@@ -285,7 +285,8 @@ def separate_gauss_seidel(
     A sweep tests only the pairs with a ball moved since their last test (``dirty``): a pair
     whose balls stayed put since it was found apart is apart still, so the result is that of
     testing every pair every sweep (the late sweeps of a settling heap move few balls).
-    ``x_ref``, ``clear`` (n), ``adj_off`` (n + 1), ``adj`` (2 f) and ``dirty`` (f) are scratch.
+    ``x_ref``, ``clear`` (n), ``adj_off`` (n + 1), ``adj`` (2 f) and ``dirty`` (f + ceil(f / 64):
+    a flag per pair, then per block of 64 pairs) are scratch.
 
     ``result`` (4): wall evaluations, pushes, sweeps that moved a ball, 1 if converged.
     """
@@ -310,6 +311,9 @@ def separate_gauss_seidel(
         adj_off[pairs[k][0] + 1] += 1
         adj_off[pairs[k][1] + 1] += 1
         dirty[k] = 1
+    nblk = (f + 63) / 64
+    for blk in range(nblk):
+        dirty[f + blk] = 1
     for a in range(n):
         adj_off[a + 1] += adj_off[a]
     for k in range(f):
@@ -324,74 +328,81 @@ def separate_gauss_seidel(
     conv = int(0)  # noqa: UP018 (a dynamic Warp variable)
     while it < max_iter:
         nact = int(0)  # noqa: UP018 (a dynamic Warp variable)
-        for k in range(f):
-            if dirty[k] == 0:
+        for blk in range(nblk):
+            # blocks of 64 pairs with no pair to test are skipped whole
+            if dirty[f + blk] == 0:
                 continue
-            dirty[k] = 0
-            i = pairs[k][0]
-            j = pairs[k][1]
-            xi = x[i]
-            xj = x[j]
-            rs = r[i] + r[j]
-            if rs - wp.length(round32(xi) - round32(xj)) > tol:
-                nact += 1
-                result[1] += 1
-                touched[k] = 1
-                q = xi - xj
-                nrm = pair_normal(q)
-                depth = wp.max(rs - wp.length(q), zero) + gap
-                wi = inv_mass[i]
-                wj = inv_mass[j]
-                if pinned[i] != 0:
-                    wi = zero
-                if pinned[j] != 0:
-                    wj = zero
-                if wi + wj <= zero:
-                    wi = one
-                    wj = one
-                if it < shock_sweeps:
-                    # shock propagation: the lower ball (along ``up``) holds, the upper one moves
-                    hi = wp.dot(xi, up)
-                    hj = wp.dot(xj, up)
-                    if hi < hj and wj > zero:
+            dirty[f + blk] = 0
+            for k in range(blk * 64, wp.min(f, blk * 64 + 64)):
+                if dirty[k] == 0:
+                    continue
+                dirty[k] = 0
+                i = pairs[k][0]
+                j = pairs[k][1]
+                xi = x[i]
+                xj = x[j]
+                rs = r[i] + r[j]
+                if rs - wp.length(round32(xi) - round32(xj)) > tol:
+                    nact += 1
+                    result[1] += 1
+                    touched[k] = 1
+                    q = xi - xj
+                    nrm = pair_normal(q)
+                    depth = wp.max(rs - wp.length(q), zero) + gap
+                    wi = inv_mass[i]
+                    wj = inv_mass[j]
+                    if pinned[i] != 0:
                         wi = zero
-                    elif hj < hi and wi > zero:
+                    if pinned[j] != 0:
                         wj = zero
-                s = omega * depth / (wi + wj)
-                xi = xi + nrm * (s * wi)
-                xj = xj - nrm * (s * wj)
-                if use_walls != 0:
-                    # a wall that pushes one ball back makes the other take the rest at once
-                    for _try in range(4):
-                        mi = int(0)  # noqa: UP018 (a dynamic Warp variable)
-                        mj = int(0)  # noqa: UP018 (a dynamic Warp variable)
-                        if wi > zero:
-                            xi, mi = wall_project(xi, i, x_prev, r32, b, x_ref, clear, result)
-                        if wj > zero:
-                            xj, mj = wall_project(xj, j, x_prev, r32, b, x_ref, clear, result)
-                        if mi + mj == 0:
-                            break
-                        q = xi - xj
-                        left = rs - wp.length(q)
-                        if left + gap <= zero:
-                            break
-                        nrm = pair_normal(q)
-                        if mi != 0 and mj == 0:
+                    if wi + wj <= zero:
+                        wi = one
+                        wj = one
+                    if it < shock_sweeps:
+                        # shock propagation: the lower ball (along ``up``) holds, the upper one moves
+                        hi = wp.dot(xi, up)
+                        hj = wp.dot(xj, up)
+                        if hi < hj and wj > zero:
                             wi = zero
-                            wj = one
-                        elif mj != 0 and mi == 0:
-                            wi = one
+                        elif hj < hi and wi > zero:
                             wj = zero
-                        s = (left + gap) / (wi + wj)
-                        xi = xi + nrm * (s * wi)
-                        xj = xj - nrm * (s * wj)
-                x[i] = xi
-                x[j] = xj
-                # every pair of the two balls is tested again (this one too; later ones this sweep)
-                for q in range(adj_off[i], adj_off[i + 1]):
-                    dirty[adj[q]] = 1
-                for q in range(adj_off[j], adj_off[j + 1]):
-                    dirty[adj[q]] = 1
+                    s = omega * depth / (wi + wj)
+                    xi = xi + nrm * (s * wi)
+                    xj = xj - nrm * (s * wj)
+                    if use_walls != 0:
+                        # a wall that pushes one ball back makes the other take the rest at once
+                        for _try in range(4):
+                            mi = int(0)  # noqa: UP018 (a dynamic Warp variable)
+                            mj = int(0)  # noqa: UP018 (a dynamic Warp variable)
+                            if wi > zero:
+                                xi, mi = wall_project(xi, i, x_prev, r32, b, x_ref, clear, result)
+                            if wj > zero:
+                                xj, mj = wall_project(xj, j, x_prev, r32, b, x_ref, clear, result)
+                            if mi + mj == 0:
+                                break
+                            q = xi - xj
+                            left = rs - wp.length(q)
+                            if left + gap <= zero:
+                                break
+                            nrm = pair_normal(q)
+                            if mi != 0 and mj == 0:
+                                wi = zero
+                                wj = one
+                            elif mj != 0 and mi == 0:
+                                wi = one
+                                wj = zero
+                            s = (left + gap) / (wi + wj)
+                            xi = xi + nrm * (s * wi)
+                            xj = xj - nrm * (s * wj)
+                    x[i] = xi
+                    x[j] = xj
+                    # every pair of the two balls is tested again (this one too; later ones this sweep)
+                    for q in range(adj_off[i], adj_off[i + 1]):
+                        dirty[adj[q]] = 1
+                        dirty[f + adj[q] / 64] = 1
+                    for q in range(adj_off[j], adj_off[j + 1]):
+                        dirty[adj[q]] = 1
+                        dirty[f + adj[q] / 64] = 1
         if nact == 0:
             conv = 1
             break

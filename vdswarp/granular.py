@@ -512,7 +512,7 @@ def _separate(
             wp.empty(n, dtype=wp.float64, device=_HOST),
             wp.empty(n + 1, dtype=int, device=_HOST),
             wp.empty(2 * f, dtype=int, device=_HOST),
-            wp.empty(f, dtype=int, device=_HOST),
+            wp.empty(f + (f + 63) // 64, dtype=int, device=_HOST),
             res,
         ],
         device=_HOST,
