@@ -1103,30 +1103,23 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     # crossings whose edge is traced already: a free edge has both; an edge (v, -1) traced with
     # parameter direction dir (along the sorted triple) ends at mu -> sign(dir) inf on an open
     # branch, and enters t > T at mu of sign -dir on an ellipse
-    known = set()
-    for x in free:
-        for kk in _triple_key(x, n):
-            known.add((int(kk), 0))
-            known.add((int(kk), 1))
+    # crossing keys: triple key * 2 + side
+    kparts = [np.repeat(_triple_key(x, n), 2) * 2 + np.tile([0, 1], len(x)) for x in free]
     if len(er):
         ek = _triple_key(er[:, :3], n)
         row = np.searchsorted(key, ek)
         is_open = kind[2 * row] == K.TRI_OPEN
         side = np.where(is_open, er[:, 5] > 0, er[:, 5] < 0).astype(np.int64)
-        known.update(zip(ek.tolist(), side.tolist(), strict=True))
-    kk_arr = np.array([k for k, _ in known], dtype=np.int64)
-    # the walk starts from the known crossings (empty: their edges were traced up to them)
-    seen = {}  # (triple key, side) -> row in the lists below
-    rows_t, rows_p, rows_d = [], [], []
-    front = []
-    row_of = {int(kk): i for i, kk in enumerate(key.tolist())}
-    for kk, sd in sorted(known):
-        i = 2 * row_of[kk] + sd
-        seen[(kk, sd)] = len(rows_t)
-        rows_t.append(start[i // 2])
-        rows_p.append(P[i])
-        rows_d.append(dr[i])
-        front.append(len(rows_t) - 1)
+        kparts.append(ek * 2 + side)
+    known = np.unique(np.concatenate(kparts)) if kparts else np.zeros(0, np.int64)
+    kk_arr = known // 2
+    # the walk starts from the known crossings (empty: their edges were traced up to them); rows
+    # of every crossing reached so far: (triples, points, inward directions), the known ones first
+    i0 = 2 * np.searchsorted(key, kk_arr) + known % 2
+    rows_t, rows_p, rows_d = [start[i0 // 2]], [P[i0]], [dr[i0]]
+    seen = known  # sorted keys of the rows
+    n_rows = len(known)
+    front = np.arange(n_rows)
     # (ridge pair, third ball) of every known crossing, sorted by pair: walk candidates
     kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
     pairs3 = np.concatenate([kt[:, [0, 1]], kt[:, [0, 2]], kt[:, [1, 2]]])
@@ -1134,9 +1127,9 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     pk = pairs3[:, 0] * n + pairs3[:, 1]
     o = np.argsort(pk, kind="stable")
     pk_sorted, pth_sorted = pk[o], thirds[o]
-    while front:
-        ft = np.array([rows_t[i] for i in front], dtype=np.int64)
-        fp = np.array([rows_p[i] for i in front])
+    while len(front):
+        ft = np.concatenate(rows_t)[front]
+        fp = np.concatenate(rows_p)[front]
         m = len(front)
         ox = wp.zeros(3 * m, dtype=int, device=d)
         op = wp.zeros(3 * m, dtype=wp.vec3d, device=d)
@@ -1172,7 +1165,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         pair = np.take_along_axis(base, keep_cols, axis=1)
         nt = np.sort(np.column_stack([pair, x[good]]), axis=1)
         p1 = op.numpy()[good]
-        front = []
+        front = np.zeros(0, dtype=np.int64)
         if not len(nt):
             break
         side = wp.zeros(len(nt), dtype=int, device=d)
@@ -1181,28 +1174,27 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
                                       wp.array(p1, dtype=wp.vec3d, device=d), side], d)
         nk = _triple_key(nt, n) * 2 + side.numpy()
         nk, first = np.unique(nk, return_index=True)
-        fresh = np.array([(int(kk // 2), int(kk % 2)) not in seen for kk in nk], dtype=bool)
+        fresh = ~_in_sorted(seen, nk)
         if not fresh.any():
             break
         nt, nk = nt[first[fresh]], nk[fresh]
         P, ok, dr, _ = points(nt)
-        sd = (nk % 2).astype(np.int64)
-        for i in range(len(nt)):
-            j = 2 * i + int(sd[i])
-            if not ok[j]:
-                continue  # round-off disagreement at a degenerate crossing: not walked further
-            seen[(int(nk[i] // 2), int(sd[i]))] = len(rows_t)
-            rows_t.append(nt[i])
-            rows_p.append(P[j])
-            rows_d.append(dr[j])
-            front.append(len(rows_t) - 1)
-    b.work["far_crossings"] = len(rows_t)
-    todo = [i for i, kk in enumerate(seen) if kk not in known]
-    if not todo:
+        j = 2 * np.arange(len(nt)) + nk % 2
+        # a round-off disagreement at a degenerate crossing (not ok): not walked further
+        g = ok[j]
+        rows_t.append(nt[g])
+        rows_p.append(P[j[g]])
+        rows_d.append(dr[j[g]])
+        seen = np.union1d(seen, nk[g])
+        front = n_rows + np.arange(int(g.sum()))
+        n_rows += len(front)
+    b.work["far_crossings"] = n_rows
+    if n_rows == len(known):
         return np.zeros(0, dtype=np.int64)
-    ft = np.array([rows_t[i] for i in todo], dtype=np.int64)
-    e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), np.array([rows_p[i] for i in todo]),
-                         np.full(len(ft), T), np.array([rows_d[i] for i in todo]))
+    # every crossing the walk reached beyond the known ones is traced inwards
+    ft = np.concatenate(rows_t)[len(known):]
+    e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), np.concatenate(rows_p)[len(known):],
+                         np.full(len(ft), T), np.concatenate(rows_d)[len(known):])
     # a crossing can be spurious: a ball tangent to the far sphere to round-off whose tangency
     # with the triple lies beyond the far radius covers the arc inwards at once (balls resting on
     # one plane and touching each other: their common tangent spheres are "at infinity"); the
