@@ -459,7 +459,7 @@ _SPLIT_MIN = 1024
 _pools = {}  # worker count -> ThreadPoolExecutor (exactly that many workers run at once)
 
 
-def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN) -> list:
+def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN, per_worker: int = 4) -> list:
     """``run(slice)`` over contiguous parts of range(m) on ``threads`` workers; results in order.
     Warp's CPU launches release the GIL, so the parts run in parallel; results are independent of
     the split. Four parts per worker (each at least ``split_min`` items) balance the load: the
@@ -467,7 +467,7 @@ def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN) -> list:
     w = max(1, min(threads, m // split_min))
     if w == 1:
         return [run(slice(0, m))]
-    k = max(w, min(4 * w, m // split_min))
+    k = max(w, min(per_worker * w, m // split_min))
     if w not in _pools:
         from concurrent.futures import ThreadPoolExecutor
 
@@ -477,7 +477,7 @@ def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN) -> list:
 
 
 def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: int,
-                  split_min: int = _SPLIT_MIN):
+                  split_min: int = _SPLIT_MIN, per_worker: int = 4):
     """Launch ``kernel`` over m items split in parts (see :func:`_map_parts`); ``inputs[k]`` for k
     in ``sliced`` are per-item arrays (indexed by the thread id), given to each part as views."""
 
@@ -486,7 +486,7 @@ def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: 
         _launch(kernel, sl.stop - sl.start, args, device)
 
     if m:
-        _map_parts(run, m, threads, split_min)
+        _map_parts(run, m, threads, split_min, per_worker)
 
 
 def _resolve_threads(threads, device: str) -> int:
@@ -586,7 +586,7 @@ class _Builder:
         inputs = [self.wc, self.wr, wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
                   wp.array(p, dtype=wp.vec3d, device=d), wp.array(t, dtype=wp.float64, device=d),
                   float(jump_tol)] + outs
-        _launch_parts(K.canonicalize_vertices, m, inputs, (2, 3, 4, 6, 7, 8, 9), d, self.threads)
+        _launch_parts(K.canonicalize_vertices, m, inputs, (2, 3, 4, 6, 7, 8, 9), d, self.threads, per_worker=1)
         qo, ro, po, to = (o.numpy() for o in outs)
         return qo.astype(np.int64), ro.astype(np.int64), po, to
 
