@@ -244,6 +244,29 @@ def wall_project(
     return wp.vec3d(xn), 1
 
 
+@wp.func
+def index_pairs_by_ball(pairs: wp.array(dtype=wp.vec2i), n: int, adj_off: wp.array(dtype=int),
+                        adj: wp.array(dtype=int)):
+    """The pairs of each ball, as CSR by counting: ``adj[adj_off[a]:adj_off[a + 1]]`` are the
+    indices of the pairs with ball ``a`` (ascending). ``adj_off`` (n + 1), ``adj`` (2 x pairs)."""
+    f = pairs.shape[0]
+    for a in range(n + 1):
+        adj_off[a] = 0
+    for k in range(f):
+        adj_off[pairs[k][0] + 1] += 1
+        adj_off[pairs[k][1] + 1] += 1
+    for a in range(n):
+        adj_off[a + 1] += adj_off[a]
+    for k in range(f):
+        for e in range(2):
+            a = pairs[k][e]
+            adj[adj_off[a]] = k
+            adj_off[a] += 1
+    for a in range(n, 0, -1):  # each offset now ends its ball's list: shift back to the starts
+        adj_off[a] = adj_off[a - 1]
+    adj_off[0] = 0
+
+
 @wp.kernel
 def separate_gauss_seidel(
     pairs: wp.array(dtype=wp.vec2i),
@@ -304,26 +327,10 @@ def separate_gauss_seidel(
             # 1% and an absolute 1e-9 m below the clearance: float32 rounding of the walls
             c = wp.float64(wall_clearance(wp.vec3(xa), r32[a], b, reach))
             clear[a] = c * wp.float64(0.99) - wp.float64(1.0e-9)
-    # the pairs of each ball (CSR, by counting), every pair to test
-    for a in range(n + 1):
-        adj_off[a] = 0
-    for k in range(f):
-        adj_off[pairs[k][0] + 1] += 1
-        adj_off[pairs[k][1] + 1] += 1
-        dirty[k] = 1
+    index_pairs_by_ball(pairs, n, adj_off, adj)
     nblk = (f + 63) / 64
-    for blk in range(nblk):
-        dirty[f + blk] = 1
-    for a in range(n):
-        adj_off[a + 1] += adj_off[a]
-    for k in range(f):
-        for e in range(2):
-            a = pairs[k][e]
-            adj[adj_off[a]] = k
-            adj_off[a] += 1
-    for a in range(n, 0, -1):
-        adj_off[a] = adj_off[a - 1]
-    adj_off[0] = 0
+    for k in range(f + nblk):
+        dirty[k] = 1  # every pair (and block) to test in the first sweep
     it = int(0)  # noqa: UP018 (a dynamic Warp variable)
     conv = int(0)  # noqa: UP018 (a dynamic Warp variable)
     while it < max_iter:
