@@ -246,29 +246,29 @@ def trisector_cut(
     zero = wp.float64(0.0)
     res = wp.vec4d(inf, zero, inf, zero)
     if wp.abs(k) <= wp.float64(1.0e-9) * kscale:
-        if wp.abs(k) <= wp.float64(1.0e-12) * kscale:
-            if m1 == zero:
-                return res
-            t0 = m0 / m1
-            g = tri.alpha * t0 * t0 + wp.float64(2.0) * tri.beta * t0 + tri.gamma
-            if g < zero:
-                return res
-            sg = wp.sqrt(g)
-            return wp.vec4d(t0, sg, t0, -sg)
-        # nearly mirrored (the cutting plane almost perpendicular to the centres' plane, |k| <=
-        # 1e-9): the quadratic's two roots are a near-double root in t, and mu = (m0 - t m1) / k
-        # is noise; a slide over the face of two floor balls past a third (k = 1.2e-12) lost the
-        # root ahead (a packing of balls on a floor got a vertex that was a ball). Newton starts
-        # from the mirrored pair. (From 1e-6 it took the roots of a cubic lattice jittered by
-        # 1e-6 wrongly: the quadratic and Newton are right there.)
+        # the cutting plane (nearly) perpendicular to the centres' plane: the mirrored pair (t0,
+        # +-sqrt(g)) of the plane's t. Exactly (|k| <= 1e-12) it is the answer. Nearly (|k| <=
+        # 1e-9) the quadratic's two roots are a near-double root in t and mu = (m0 - t m1) / k is
+        # noise; a slide over the face of two floor balls past a third (k = 1.2e-12) lost the root
+        # ahead (a packing of balls on a floor got a vertex that was a ball), so Newton starts from
+        # the pair. (From 1e-6 it took the roots of a cubic lattice jittered by 1e-6 wrongly: the
+        # quadratic and Newton are right there.)
+        exact = wp.abs(k) <= wp.float64(1.0e-12) * kscale
+        t0 = zero
+        g = -wp.float64(1.0)
         if m1 != zero:
             t0 = m0 / m1
             g = tri.alpha * t0 * t0 + wp.float64(2.0) * tri.beta * t0 + tri.gamma
-            if g > zero:
-                sg = wp.sqrt(g)
-                ra_ = polish_cut(tri, m0, m1, k, t0, sg)
-                rb_ = polish_cut(tri, m0, m1, k, t0, -sg)
-                return wp.vec4d(ra_[0], ra_[1], rb_[0], rb_[1])
+        if exact:
+            if m1 == zero or g < zero:
+                return res
+            sg = wp.sqrt(g)
+            return wp.vec4d(t0, sg, t0, -sg)
+        if g > zero:
+            sg = wp.sqrt(g)
+            ra_ = polish_cut(tri, m0, m1, k, t0, sg)
+            rb_ = polish_cut(tri, m0, m1, k, t0, -sg)
+            return wp.vec4d(ra_[0], ra_[1], rb_[0], rb_[1])
     k2 = k * k
     a2 = m1 * m1 - k2 * tri.alpha
     a1 = -wp.float64(2.0) * (m0 * m1 + k2 * tri.beta)
@@ -2527,6 +2527,20 @@ def far_before(
 
 
 @wp.func
+def box_far_before(
+    lo: wp.vec3d, hi: wp.vec3d, best: wp.float64, A: wp.vec3d, ra: wp.float64, m: wp.vec3d, e1: wp.vec3d,
+    e2: wp.vec3d, rho: wp.float64, T: wp.float64, dir: wp.float64, cb: wp.float64, sb: wp.float64,
+) -> bool:
+    """Can a ball inside the box [lo, hi] (a block's or cell's ball box) be met before angle
+    ``best`` (cos, sin = cb, sb; any ball when best is infinite)? The box as one ball round its
+    centre (:func:`far_before`)."""
+    if best >= F64_INF:
+        return True
+    c = wp.float64(0.5) * (lo + hi)
+    return far_before(c, wp.float64(0.5) * wp.length(hi - lo), A, ra, m, e1, e2, rho, T, dir, cb, sb)
+
+
+@wp.func
 def far_rate_w(lo: wp.vec3d, hi: wp.vec3d, A: wp.vec3d, u: wp.vec3d) -> wp.float64:
     """An upper bound of the distance from the axis (A, unit u) over the box [lo, hi]."""
     dc = wp.float64(0.5) * (lo + hi) - A
@@ -2643,11 +2657,8 @@ def walk_far_arcs(
                         continue
                     if slack > best * far_rate_w(blo, bhi, A, u) * rate_f:
                         continue
-                    if best < F64_INF:
-                        # the block's ball box as one ball round its centre: never met before best
-                        if not far_before(wp.float64(0.5) * (blo + bhi), wp.float64(0.5) * wp.length(bhi - blo), A,
-                                          ra, m, e1, e2, rho, T, dir, cb, sb):
-                            continue
+                    if not box_far_before(blo, bhi, best, A, ra, m, e1, e2, rho, T, dir, cb, sb):
+                        continue
                     for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
                         for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
                             for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
@@ -2659,10 +2670,8 @@ def walk_far_arcs(
                                 cs = wp.sqrt(box_dist2(clo, chi, P0)) - T
                                 if cs > best * far_rate_w(clo, chi, A, u) * rate_f:
                                     continue
-                                if best < F64_INF:
-                                    if not far_before(wp.float64(0.5) * (clo + chi), wp.float64(0.5) * wp.length(chi - clo),
-                                                      A, ra, m, e1, e2, rho, T, dir, cb, sb):
-                                        continue
+                                if not box_far_before(clo, chi, best, A, ra, m, e1, e2, rho, T, dir, cb, sb):
+                                    continue
                                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                                     x = g.cell_balls[q]
                                     if x == a or x == b or x == c or active[x] == 0:

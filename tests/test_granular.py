@@ -8,9 +8,9 @@ import pytest
 from vdswarp.granular import (
     GranularParams,
     GranularSolver,
+    _separate,
     candidate_pairs,
     granular_sph_params,
-    _separate,
     resolve_overlaps,
     update_diagram,
 )

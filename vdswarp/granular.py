@@ -100,6 +100,7 @@ import warp as wp
 from . import _warp
 from .kernels import granular as _kg
 from .sph import FLUIDS_V2, SPHModel, SPHParams, SPHSolver, SPHState
+from .voronoi import _in_sorted
 
 __all__ = [
     "GranularParams",
@@ -289,10 +290,9 @@ def candidate_pairs(diagram) -> np.ndarray:
     h = np.nonzero(hb >= 0)[0]
     if len(h):
         extra = np.sort(np.column_stack([h, hb[h]]), axis=1)
-        both = np.concatenate([f, extra])
         m = max(len(hb), 1)
         # one packed key per pair: np.unique(axis=0) on rows costs ~10x more
-        key = np.unique(both[:, 0] * m + both[:, 1])
+        key = np.unique(_pair_keys(np.concatenate([f, extra]), m))
         f = np.column_stack([key // m, key % m])
     return f
 
@@ -812,9 +812,7 @@ class GranularSolver:
             with T("resolve"):
                 if known is None:
                     known = np.sort(_pair_keys(pairs, n))  # sorted: one search per check, no np.isin sort
-                ck = _pair_keys(cert, n)
-                at = np.minimum(np.searchsorted(known, ck), max(len(known) - 1, 0))
-                new = cert[known[at] != ck] if len(known) else cert
+                new = cert[~_in_sorted(known, _pair_keys(cert, n))]
                 if len(new):
                     nk = np.sort(_pair_keys(new, n))
                     known = np.insert(known, np.searchsorted(known, nk), nk)

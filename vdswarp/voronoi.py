@@ -350,8 +350,14 @@ def _key_order(hi: np.ndarray, lo: np.ndarray, lo_range: int) -> np.ndarray:
 
 
 def _vertex_key(q: np.ndarray, root: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(hi, lo) int64 key of canonical vertices: sorted quadruple q (m, 4) and root key (m,)."""
+    """(hi, lo) int64 key of canonical vertices: sorted quadruple q (m, 4) and root key (m,);
+    lo < 2 n^2 (see :func:`_vertex_key_order`)."""
     return q[:, 0] * n + q[:, 1], (q[:, 2] * n + q[:, 3]) * 2 + root
+
+
+def _vertex_key_order(hi: np.ndarray, lo: np.ndarray, n: int) -> np.ndarray:
+    """Stable order of the vertex keys of :func:`_vertex_key` (n balls)."""
+    return _key_order(hi, lo, 2 * max(n, 1) ** 2)
 
 
 class _VertexTable:
@@ -400,7 +406,7 @@ class _VertexTable:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
         hi, lo = self._key(q, root)
         # dedup within the batch
-        order = _key_order(hi, lo, 2 * self.n * self.n)
+        order = _vertex_key_order(hi, lo, self.n)
         hs, ls = hi[order], lo[order]
         first = np.ones(m, dtype=bool)
         first[1:] = (hs[1:] != hs[:-1]) | (ls[1:] != ls[:-1])
@@ -709,24 +715,17 @@ def _spatial_order(c: np.ndarray) -> np.ndarray:
 
 
 def _vertex_order(vb: np.ndarray, vt: np.ndarray, n: int, vp: np.ndarray) -> np.ndarray:
-    """Order of vertices by quadruple, then radius (packed keys: fewer sort passes than 5 keys),
-    then centre x, y, z: the two vertices of a quadruple with coplanar centres have one radius."""
+    """Order of vertices by quadruple (one packed-key sort), then radius, then centre x, y, z (the
+    two vertices of a quadruple with coplanar centres have one radius)."""
     n = max(n, 1)
     k1, k0 = vb[:, 2] * n + vb[:, 3], vb[:, 0] * n + vb[:, 1]
     o = _key_order(k0, k1, n * n)
     if len(o) > 1:
         a, b = o[:-1], o[1:]
-        same_q = (k0[a] == k0[b]) & (k1[a] == k1[b])
-        if same_q.any():
-            # the few quadruples with two vertices: by radius within the quadruple
-            i = np.nonzero(same_q)[0]
+        i = np.nonzero((k0[a] == k0[b]) & (k1[a] == k1[b]))[0]
+        if len(i):
+            # the few quadruples with two vertices: by radius, then centre, within the quadruple
             sel = np.unique(np.concatenate([i, i + 1]))
-            sub = o[sel]
-            o[sel] = sub[np.lexsort((vt[sub], k1[sub], k0[sub]))]
-            a, b = o[:-1], o[1:]
-        tie = np.nonzero((k0[a] == k0[b]) & (k1[a] == k1[b]) & (vt[a] == vt[b]))[0]
-        if len(tie):
-            sel = np.unique(np.concatenate([tie, tie + 1]))
             sub = o[sel]
             o[sel] = sub[np.lexsort((vp[sub, 2], vp[sub, 1], vp[sub, 0], vt[sub], k1[sub], k0[sub]))]
     return o
@@ -1116,10 +1115,9 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     # the walk starts from the known crossings (empty: their edges were traced up to them); rows
     # of every crossing reached so far: (triples, points, inward directions), the known ones first
     i0 = 2 * np.searchsorted(key, kk_arr) + known % 2
-    rows_t, rows_p, rows_d = [start[i0 // 2]], [P[i0]], [dr[i0]]
+    rows_t, rows_p, rows_d = start[i0 // 2], P[i0], dr[i0]
     seen = known  # sorted keys of the rows
-    n_rows = len(known)
-    front = np.arange(n_rows)
+    front = np.arange(len(known))
     # (ridge pair, third ball) of every known crossing, sorted by pair: walk candidates
     kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
     pairs3 = np.concatenate([kt[:, [0, 1]], kt[:, [0, 2]], kt[:, [1, 2]]])
@@ -1128,8 +1126,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     o = np.argsort(pk, kind="stable")
     pk_sorted, pth_sorted = pk[o], thirds[o]
     while len(front):
-        ft = np.concatenate(rows_t)[front]
-        fp = np.concatenate(rows_p)[front]
+        ft, fp = rows_t[front], rows_p[front]
         m = len(front)
         ox = wp.zeros(3 * m, dtype=int, device=d)
         op = wp.zeros(3 * m, dtype=wp.vec3d, device=d)
@@ -1182,19 +1179,18 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         j = 2 * np.arange(len(nt)) + nk % 2
         # a round-off disagreement at a degenerate crossing (not ok): not walked further
         g = ok[j]
-        rows_t.append(nt[g])
-        rows_p.append(P[j[g]])
-        rows_d.append(dr[j[g]])
+        front = len(rows_t) + np.arange(int(g.sum()))
+        rows_t = np.concatenate([rows_t, nt[g]])
+        rows_p = np.concatenate([rows_p, P[j[g]]])
+        rows_d = np.concatenate([rows_d, dr[j[g]]])
         seen = np.union1d(seen, nk[g])
-        front = n_rows + np.arange(int(g.sum()))
-        n_rows += len(front)
-    b.work["far_crossings"] = n_rows
-    if n_rows == len(known):
+    b.work["far_crossings"] = len(rows_t)
+    if len(rows_t) == len(known):
         return np.zeros(0, dtype=np.int64)
     # every crossing the walk reached beyond the known ones is traced inwards
-    ft = np.concatenate(rows_t)[len(known):]
-    e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), np.concatenate(rows_p)[len(known):],
-                         np.full(len(ft), T), np.concatenate(rows_d)[len(known):])
+    ft = rows_t[len(known):]
+    e, p, t, f = b.trace(ft, -np.ones(len(ft), np.int64), rows_p[len(known):], np.full(len(ft), T),
+                         rows_d[len(known):])
     # a crossing can be spurious: a ball tangent to the far sphere to round-off whose tangency
     # with the triple lies beyond the far radius covers the arc inwards at once (balls resting on
     # one plane and touching each other: their common tangent spheres are "at infinity"); the
@@ -1508,8 +1504,6 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
         raise ValueError(f"update: new_centers has shape {nc.shape}, the diagram has {d.centers.shape}")
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
-    if c.shape != d.centers.shape:
-        raise ValueError(f"update: new_centers has shape {c.shape}, the diagram has {d.centers.shape}")
     t_start = time.perf_counter()
     # degenerate vertices (five or more balls on one empty sphere): which of their quadruples the
     # tracing reaches, and so their zero-length arcs and edges, depends on the order of the work;
@@ -1595,7 +1589,7 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
     # root: then neither is trusted (both are found again by tracing from their neighbours)
     hi, lo = _vertex_key(pq, np.maximum(proot, 0), max(n, 1))
-    o = _key_order(hi, lo, 2 * max(n, 1) ** 2)
+    o = _vertex_key_order(hi, lo, n)
     same = (hi[o][1:] == hi[o][:-1]) & (lo[o][1:] == lo[o][:-1])
     dup = np.zeros(len(pq), dtype=bool)
     dup[o[1:][same]] = True
