@@ -2369,6 +2369,46 @@ def vertices_entered(
                             return
 
 
+
+@wp.kernel
+def list_tangent_balls(
+    g: BallGrid,
+    active: wp.array(dtype=int),
+    rmax: wp.float64,
+    vp: wp.array(dtype=wp.vec3d),
+    vt: wp.array(dtype=wp.float64),
+    tol: wp.float64,
+    out_balls: wp.array2d(dtype=int),
+    out_count: wp.array(dtype=int),
+):
+    """The active balls tangent to the sphere of v to tol x (rmax + |t|) (|gap| within it):
+    out_count[v] of them, the first out_balls.shape[1] in out_balls[v] (in grid order)."""
+    v = wp.tid()
+    P = vp[v]
+    t = vt[v]
+    tl = tol * (rmax + wp.abs(t))
+    R = t + rmax + tl
+    kmax = out_balls.shape[1]
+    k = int(0)
+    if R > wp.float64(0.0):
+        lo = P - wp.vec3d(R, R, R) - g.lower
+        hi = P + wp.vec3d(R, R, R) - g.lower
+        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
+            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
+                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
+                        se = g.cell_spheres[q]
+                        gap = wp.length(wp.vec3d(se[0], se[1], se[2]) - P) - se[3] - t
+                        if wp.abs(gap) <= tl:
+                            e = g.cell_balls[q]
+                            if active[e] != 0:
+                                if k < kmax:
+                                    out_balls[v, k] = e
+                                k = k + 1
+    out_count[v] = k
+
+
 # ----------------------------------------------------------------------------------------------
 # the walk at infinity: the far sphere (radius T = FAR_FACTOR x extent) tangent to three balls
 #

@@ -781,15 +781,80 @@ def test_slide_plane_nearly_perpendicular_to_the_centres_plane():
     assert gap.min() > -1e-9
 
 
-def test_run_away_tracing_restarts_and_ends():
-    # a box packing (Box 20, rmin 0.3, rmax 3) less a tenth of its balls: a seed started inside a
-    # ball of the packing, and tracing on from the spheres it met (each a ball touching its
-    # neighbours taken for an empty sphere) never ended: over a million "vertices" after minutes.
-    # The build detects the run-away and restarts keeping only empty hits
+def test_packing_less_a_tenth_of_its_balls_builds_without_run_away():
+    # a box packing (Box 20, rmin 0.3, rmax 3) less a tenth of its balls: each removed ball leaves
+    # a hole tangent to its 10-110 contacts (to ~1e-8). Joining the quadruples of such a sphere by
+    # zero-length arcs visited up to C(k, 4) of them (over a million "vertices", a run-away and a
+    # lossy restart, 26-36 s); hull-facet tracing (_HullVertices) makes each hole one vertex
     c, r = read_balls(Path(__file__).parent / "data" / "packing_box20_minus_tenth_2672.xyzr")
     d = voronoi.build(c, r)
-    assert d.stats.get("runaway_restart") is True
+    assert "runaway_restart" not in d.stats
     assert 7000 < len(d.vertex_radii) < 9000
-    gap = min(float((np.linalg.norm(c[None] - d.vertex_centers[k:k + 500, None], axis=2) - r[None]
-                     - d.vertex_radii[k:k + 500, None]).min()) for k in range(0, len(d.vertex_radii), 500))
-    assert gap > -1e-6
+    assert d.vertex_degree.max() >= 30  # the holes, each one vertex with all its generators
+    # every vertex is an empty sphere tangent to all its generators
+    gap = np.concatenate([(np.linalg.norm(c[None] - d.vertex_centers[k:k + 500, None], axis=2) - r[None]
+                           - d.vertex_radii[k:k + 500, None]).min(axis=1) for k in range(0, len(d.vertex_radii), 500)])
+    assert gap.min() > -1e-9
+    gv = np.repeat(np.arange(len(d.vertex_radii)), d.vertex_degree)
+    tg = np.linalg.norm(c[d.vertex_gen_indices] - d.vertex_centers[gv], axis=1) - r[d.vertex_gen_indices]
+    np.testing.assert_allclose(tg, d.vertex_radii[gv], atol=1e-7)
+    # independent oracle: balls in contact share a face (the contact point is in no other ball)
+    i, j = np.nonzero(np.triu(np.linalg.norm(c[:, None] - c[None], axis=2) - r[:, None] - r[None] < 1e-9, 1))
+    nb = {(a, b) for a, b in d.faces.tolist()}
+    missing = [(a, b) for a, b in zip(i.tolist(), j.tolist()) if (a, b) not in nb]
+    assert len(i) > 5000 and not missing, missing[:5]
+    # a vertex of four generators ends four edges (at most a handful next to the holes' merged
+    # vertices differ: 1 of 7301 here)
+    ends = np.bincount(d.edge_vertices[d.edge_vertices >= 0], minlength=len(d.vertex_radii))
+    assert np.count_nonzero(ends[d.vertex_degree == 4] != 4) <= 5
+
+
+def test_hull_facets_of_points_on_a_sphere():
+    rng = np.random.default_rng(5)
+    for k in (4, 9, 20, 40):
+        u = rng.normal(size=(k, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        tri, nrm = voronoi._hull_facets(u)
+        assert len(tri) == 2 * k - 4  # a triangulated sphere with k vertices (general position)
+        h = (u @ nrm.T) - (nrm * u[tri[:, 0]]).sum(axis=1)
+        assert (h < 1e-9).all()  # every point on or below each facet's plane
+        assert (np.sort(h, axis=0)[-4] < -1e-6).all()  # exactly three on it
+    circle = np.column_stack([np.cos(np.arange(12)), np.sin(np.arange(12)), np.zeros(12)])
+    assert voronoi._hull_facets(circle) is None  # flat
+
+
+def test_twelve_balls_tangent_to_one_sphere_give_one_vertex_and_its_hull_edges():
+    # 12 balls of different radii tangent to the unit sphere at the icosahedron's vertices, and
+    # outer balls that do not enter it: one vertex of degree 12, left by the 20 edges of the
+    # icosahedron's faces; every other vertex as the brute-force oracle has it
+    g = (1 + 5 ** 0.5) / 2
+    ico = np.array([(0, s1, s2 * g) for s1 in (-1, 1) for s2 in (-1, 1)], float)
+    ico = np.concatenate([ico, np.roll(ico, 1, axis=1), np.roll(ico, 2, axis=1)])
+    ico /= np.linalg.norm(ico, axis=1, keepdims=True)
+    rng = np.random.default_rng(3)
+    r12 = rng.uniform(0.3, 0.8, 12)
+    c = list((1 + r12)[:, None] * ico)
+    r = list(r12)
+    while len(c) < 30:
+        p, s = rng.uniform(-4, 4, 3), rng.uniform(0.3, 0.9)
+        if np.linalg.norm(p) - s > 1.05 and all(np.linalg.norm(p - q) >= s + t for q, t in zip(c, r)):
+            c.append(p)
+            r.append(s)
+    c, r = np.array(c), np.array(r)
+    d = voronoi.build(c, r)
+    v = np.nonzero(d.vertex_degree > 4)[0]
+    assert len(v) == 1 and d.vertex_degree[v[0]] == 12
+    assert set(d.vertex_generators(v[0]).tolist()) == set(range(12))
+    np.testing.assert_allclose(d.vertex_radii[v[0]], 1.0, atol=1e-9)
+    at = (d.edge_vertices == v[0]).any(axis=1)
+    faces = {tuple(sorted(t)) for t in np.array(
+        [(i, j, k) for i in range(12) for j in range(i + 1, 12) for k in range(j + 1, 12)
+         if np.linalg.norm(np.cross(ico[j] - ico[i], ico[k] - ico[i])) > 0
+         and np.allclose(np.linalg.norm(ico[[i, j, k]] - ico[[j, k, i]], axis=1), np.linalg.norm(ico[0] - ico[8]))]).tolist()}
+    assert len(faces) == 20
+    assert {tuple(t) for t in d.edge_balls[at].tolist()} == faces
+    q, p, t = brute_vertices(c, r)
+    gen = (q < 12).all(axis=1) & (np.abs(t - 1.0) < 1e-6)  # the oracle lists C(12, 4) quadruples there
+    other = np.nonzero(d.vertex_degree == 4)[0]
+    np.testing.assert_array_equal(d.vertex_balls[other], q[~gen])
+    np.testing.assert_allclose(d.vertex_radii[other], t[~gen], atol=1e-7, rtol=1e-7)

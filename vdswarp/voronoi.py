@@ -609,6 +609,19 @@ class _Builder:
                       tol, out], (6, 7, 9), d, self.threads)
         return out.numpy() != 0
 
+    def tangent_sets(self, p, t, tol, kmax):
+        """:func:`K.list_tangent_balls`: (counts (m,), balls (m, kmax), -1 past the count) of the
+        active balls tangent to the spheres (p, t) to ``tol`` x (r_max + |t|)."""
+        m = len(t)
+        d = self.device
+        cnt = wp.zeros(m, dtype=int, device=d)
+        out = wp.full((m, kmax), -1, dtype=int, device=d)
+        if m:
+            wp.launch(K.list_tangent_balls, m, inputs=[self.grid.struct, self.wactive, self.rmax,
+                      wp.array(p, dtype=wp.vec3d, device=d), wp.array(t, dtype=wp.float64, device=d), tol],
+                      outputs=[out, cnt], device=d)
+        return cnt.numpy().astype(np.int64), out.numpy().astype(np.int64)
+
     def add_hits(self, table, triples, e, p, t, f):
         """Canonicalise the vertices the traces of ``triples`` met (ball e >= 0) and add them to
         ``table``. Returns (hit mask, sorted quadruples, ids, is_new)."""
@@ -897,6 +910,110 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
     w = np.full(len(vq), -1, dtype=np.int64)
     w[hit] = ids
     edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
+    return ids
+
+
+#: a degenerate sphere with at least this many generators (tangent to 1e-9 x (r_max + |t|)) is
+#: left along the facets of the hull of its tangency directions (:class:`_HullVertices`); with
+#: fewer its quadruples are joined by zero-length arcs as before (a cubic lattice's 8: 70 of them)
+_HULL_MIN = 9
+_HULL_MAX = 160
+_HULL_TOL = 1.0e-8
+
+
+def _hull_facets(u: np.ndarray, tol: float = 1e-9):
+    """Facets of the convex hull of the unit vectors u (k, 3), by brute force over the triples:
+    (triples (F, 3) of row indices, outward unit normals (F, 3)); all triangles of a facet with
+    more than three (co-circular) points are listed. None when the points lie in one plane."""
+    k = len(u)
+    i, j, l = (np.asarray(x) for x in zip(*_combinations3(k)))
+    nrm = np.cross(u[j] - u[i], u[l] - u[i])
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-12
+    i, j, l, nrm = i[ok], j[ok], l[ok], nrm[ok] / ln[ok, None]
+    s = u @ nrm.T - (nrm * u[i]).sum(axis=1)  # (k, T) signed heights above each plane
+    up = (s > tol).any(axis=0)
+    dn = (s < -tol).any(axis=0)
+    if not (up | dn).any() or (~up & ~dn).any():
+        return None  # flat: every point in one plane
+    facet = ~(up & dn)
+    nrm = np.where(up[:, None], -nrm, nrm)  # outward: every other point below the plane
+    return np.column_stack([i, j, l])[facet], nrm[facet]
+
+
+_COMB3 = {}
+
+
+def _combinations3(k: int):
+    if k not in _COMB3:
+        import itertools
+
+        _COMB3[k] = list(itertools.combinations(range(k), 3))
+    return _COMB3[k]
+
+
+class _HullVertices:
+    """After a run-away (``b.filter_hits``): degenerate vertices with many generators are left
+    along the facets of the hull of their tangency directions only.
+
+    Where k >= ``_HULL_MIN`` balls are tangent to one empty sphere (a ball removed from a dense
+    packing leaves a hole tangent to its 10-30 contacts, to ~1e-8), joining its quadruples by
+    zero-length arcs visits up to C(k, 4) of them (27,405 for k = 30), each traced four times.
+    Near the sphere's centre x the distance to ball j falls at the rate u . n_j along a direction
+    u (n_j: the unit vector from x to c_j), so the cells around x are the normal cones of the
+    convex hull of the n_j and the edges leaving x are its facets. A row of such a sphere traces
+    only those of its four half-edges whose triple is a facet (the others would be zero-length
+    arcs to more quadruples of the sphere). A flat set (all n_j in one plane: balls on one circle
+    around x) keeps every half-edge."""
+
+    def __init__(self):
+        self.facets = {}  # generator set (bytes of the sorted indices) -> sorted facet triple keys
+        self.rep = {}  # generator set -> the first row found with it (the merged vertex's row)
+        self.seen = np.zeros(0, dtype=bool)  # rows examined
+        self.rows, self.reps, self.gens = [], [], []
+
+    def examine(self, b: _Builder, table: _VertexTable, ids: np.ndarray) -> None:
+        if len(ids) == 0:
+            return
+        if len(self.seen) < len(table.t):
+            self.seen = np.concatenate([self.seen, np.zeros(max(len(table.t), 2 * len(self.seen)), bool)])
+        rows = np.unique(ids[table.degenerate[ids]])
+        rows = rows[~self.seen[rows]]
+        if len(rows) == 0:
+            return
+        self.seen[rows] = True
+        cnt, balls = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, _HULL_MAX)
+        n = b.n
+        for k in np.nonzero((cnt >= _HULL_MIN) & (cnt <= _HULL_MAX))[0]:
+            row = int(rows[k])
+            q = table.quads[row]
+            G = np.union1d(balls[k, : cnt[k]], q)
+            key = G.tobytes()
+            fk = self.facets.get(key)
+            if fk is None:
+                self.rep[key] = row
+                self.gens.append((row, G))
+                dv = b.c[G] - table.p[row]
+                dn = np.linalg.norm(dv, axis=1)
+                hull = None
+                if (dn > 1e-12 * (1.0 + abs(table.t[row]))).all():
+                    hull = _hull_facets(dv / dn[:, None])
+                fk = np.zeros(0, np.int64) if hull is None else np.sort(_triple_key(np.sort(G[hull[0]], axis=1), n))
+                self.facets[key] = fk
+            self.rows.append(row)
+            self.reps.append(self.rep[key])
+            if len(fk) == 0:
+                continue
+            tri = np.stack([np.delete(q, s_, axis=0) for s_ in range(4)])
+            table.queued[row] |= ~_in_sorted(fk, _triple_key(tri, n))
+
+
+    def finish(self, table: _VertexTable) -> None:
+        """Rows of one generator set are one vertex, with every generator (see :func:`_assemble`)."""
+        if self.rows:
+            table.hull_groups = (np.asarray(self.rows, np.int64), np.asarray(self.reps, np.int64))
+            table.extra_gens = (np.concatenate([np.full(len(G), r_, np.int64) for r_, G in self.gens]),
+                                np.concatenate([G for _, G in self.gens]))
 
 
 def _trace_all(
@@ -950,6 +1067,7 @@ def _trace_all(
             ke[:, 3] = prior_ids[ke[:, 3]]
             ke[:, 4] = np.where(ke[:, 4] >= 0, prior_ids[np.maximum(ke[:, 4], 0)], -1)
             edge_rec.append(ke)
+    hulls = _HullVertices()
     touched = np.zeros(0, dtype=np.int64)
     if first_new is not None and prior_ids is not None and len(prior_ids):
         # kept half-edges by triple key, for re-tracing triples that gain a vertex with a new ball
@@ -979,10 +1097,10 @@ def _trace_all(
             if len(drop):
                 e = e.copy()
                 e[drop] = -1  # a seed from a non-empty start: no vertex (the seed pair stays a face)
-        b.add_hits(table, seed_triples, e, p, t, f)
+        hulls.examine(b, table, b.add_hits(table, seed_triples, e, p, t, f)[2])
     if pretraced is not None and len(pretraced[0]):
         rows, slots, ptri, pe, pp2, pt2, pf = pretraced
-        _record_traces(b, table, edge_rec, prior_ids[rows], ptri, pe, pp2, pt2, pf)
+        hulls.examine(b, table, _record_traces(b, table, edge_rec, prior_ids[rows], ptri, pe, pp2, pt2, pf))
     # --- frontier rounds; ``dirty`` marks the vertices that may have an untraced half-edge (all
     # new ones and those whose half-edges are re-opened), so a round does not scan the whole table
     nv_before = len(table.t)
@@ -1016,6 +1134,7 @@ def _trace_all(
         dirty[cand[~busy]] = False
         rq, slot = np.nonzero(open_he[busy])
         vq = cand[busy][rq]
+        facets = None
         if len(vq) == 0:
             if far_done:
                 break
@@ -1031,9 +1150,9 @@ def _trace_all(
         if chunk and len(vq) > CHUNK_MIN:
             cls = ((vq * 2654435761) >> 7) % CHUNK_K
             sel = cls == (rounds % CHUNK_K)
-            if not sel.any():
-                continue
             vq, slot = vq[sel], slot[sel]
+            if len(vq) == 0 and facets is None:
+                continue
         table.queued[vq, slot] = True
         quads = table.quads[vq]
         keep = np.ones((len(vq), 4), dtype=bool)
@@ -1047,8 +1166,16 @@ def _trace_all(
             ht = np.full(len(vq), 1.0e300)
             hp[inr] = hint_p[vq[inr], slot[inr]]
             ht[inr] = hint_t[vq[inr], slot[inr]]
+        if facets is not None:
+            # the hull facets of degenerate vertices (_HullVertices), with no hint
+            vq = np.concatenate([vq, facets[0]])
+            triples = np.concatenate([triples, facets[1]])
+            excl = np.concatenate([excl, facets[2]])
+            if hp is not None:
+                hp = np.concatenate([hp, np.zeros((len(facets[0]), 3))])
+                ht = np.concatenate([ht, np.full(len(facets[0]), 1.0e300)])
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
-        _record_traces(b, table, edge_rec, vq, triples, e, p, t, f)
+        hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
     b.rounds = rounds
@@ -1057,6 +1184,7 @@ def _trace_all(
         ke = edge_rec[0]
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
+    hulls.finish(table)
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort)
 
 
@@ -1247,11 +1375,31 @@ def _merge_degenerate(table: _VertexTable, n: int, rref: float):
     return gid
 
 
+def _join_groups(gid: np.ndarray, rows: np.ndarray, reps: np.ndarray) -> np.ndarray:
+    """Group ids (a member row per row) with each row of ``rows`` joined to its ``reps`` row:
+    connected components by label propagation (the smallest member row labels a group)."""
+    lab = np.minimum(gid, np.arange(len(gid)))
+    lab[gid] = np.minimum(lab[gid], np.arange(len(gid)))
+    while True:
+        old = lab.copy()
+        np.minimum.at(lab, gid, lab)
+        lab = lab[gid]
+        m = np.minimum(lab[rows], lab[reps])
+        np.minimum.at(lab, rows, m)
+        np.minimum.at(lab, reps, m)
+        lab = lab[lab]
+        if np.array_equal(lab, old):
+            return lab
+
+
 def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=True) -> Diagram:
     """The diagram from the traced table. With ``sort=False`` (when :func:`_unpermute` follows,
     which sorts and deduplicates anyway) vertices stay in table order and duplicate edges remain."""
     n = b.n
     gid = _merge_degenerate(table, n, max(b.rmax, 1e-3 * b.grid.spacing))
+    groups = getattr(table, "hull_groups", None)
+    if groups is not None:  # rows of one hull vertex's generator set (_HullVertices) are one vertex
+        gid = _join_groups(gid, *groups)
     if (gid == np.arange(len(gid))).all():
         reps, vid = gid, gid
     else:
@@ -1260,6 +1408,10 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     # generators of each merged vertex
     gv = np.repeat(vid, 4)
     gb = table.quads.ravel()
+    extra = getattr(table, "extra_gens", None)
+    if extra is not None:  # every generator of the hull vertices (_HullVertices)
+        gv = np.concatenate([gv, vid[extra[0]]])
+        gb = np.concatenate([gb, extra[1]])
     key = _unique_sorted(gv * max(n, 1) + gb)
     gv_u = key // max(n, 1)
     gb_u = key % max(n, 1)
