@@ -926,35 +926,42 @@ def _hull_facets(u: np.ndarray, tol: float = 1e-9):
     (triples (F, 3) of row indices, outward unit normals (F, 3)); all triangles of a facet with
     more than three (co-circular) points are listed. None when the points lie in one plane."""
     k = len(u)
-    i, j, l = (np.asarray(x) for x in zip(*_combinations3(k)))
-    nrm = np.cross(u[j] - u[i], u[l] - u[i])
+    i, j, m = _combinations3(k)
+    nrm = np.cross(u[j] - u[i], u[m] - u[i])
     ln = np.linalg.norm(nrm, axis=1)
     ok = ln > 1e-12
-    i, j, l, nrm = i[ok], j[ok], l[ok], nrm[ok] / ln[ok, None]
-    s = u @ nrm.T - (nrm * u[i]).sum(axis=1)  # (k, T) signed heights above each plane
-    up = (s > tol).any(axis=0)
-    dn = (s < -tol).any(axis=0)
+    i, j, m, nrm = i[ok], j[ok], m[ok], nrm[ok] / ln[ok, None]
+    up = np.zeros(len(i), dtype=bool)
+    dn = np.zeros(len(i), dtype=bool)
+    step = max(1, 2_000_000 // max(k, 1))  # (k, step) heights at a time: ~16 MB
+    for a in range(0, len(i), step):
+        sl = slice(a, a + step)
+        s = u @ nrm[sl].T - (nrm[sl] * u[i[sl]]).sum(axis=1)  # signed heights above each plane
+        up[sl] = (s > tol).any(axis=0)
+        dn[sl] = (s < -tol).any(axis=0)
     if not (up | dn).any() or (~up & ~dn).any():
         return None  # flat: every point in one plane
     facet = ~(up & dn)
     nrm = np.where(up[:, None], -nrm, nrm)  # outward: every other point below the plane
-    return np.column_stack([i, j, l])[facet], nrm[facet]
+    return np.column_stack([i, j, m])[facet], nrm[facet]
 
 
 _COMB3 = {}
 
 
-def _combinations3(k: int):
+def _combinations3(k: int) -> tuple:
+    """The index triples i < j < m of range(k), as three arrays (cached per k)."""
     if k not in _COMB3:
         import itertools
 
-        _COMB3[k] = list(itertools.combinations(range(k), 3))
+        t = np.array(list(itertools.combinations(range(k), 3)), dtype=np.int64).reshape(-1, 3)
+        _COMB3[k] = (t[:, 0], t[:, 1], t[:, 2])
     return _COMB3[k]
 
 
 class _HullVertices:
-    """After a run-away (``b.filter_hits``): degenerate vertices with many generators are left
-    along the facets of the hull of their tangency directions only.
+    """Degenerate vertices with many generators, left along the facets of the hull of their
+    tangency directions only.
 
     Where k >= ``_HULL_MIN`` balls are tangent to one empty sphere (a ball removed from a dense
     packing leaves a hole tangent to its 10-30 contacts, to ~1e-8), joining its quadruples by
@@ -963,8 +970,11 @@ class _HullVertices:
     u (n_j: the unit vector from x to c_j), so the cells around x are the normal cones of the
     convex hull of the n_j and the edges leaving x are its facets. A row of such a sphere traces
     only those of its four half-edges whose triple is a facet (the others would be zero-length
-    arcs to more quadruples of the sphere). A flat set (all n_j in one plane: balls on one circle
-    around x) keeps every half-edge."""
+    arcs to more quadruples of the sphere). The rows of one generator set (tangent to
+    ``_HULL_TOL`` x (r_max + |t|): the holes' contacts are accurate to ~1e-8, not to the 1e-9 of
+    :func:`_merge_degenerate`) are one vertex with all those generators. A flat set (all n_j in one
+    plane: balls on one circle around x) keeps every half-edge and the merging of
+    :func:`_merge_degenerate`."""
 
     def __init__(self):
         self.facets = {}  # generator set (bytes of the sorted indices) -> sorted facet triple keys
@@ -991,22 +1001,23 @@ class _HullVertices:
             key = G.tobytes()
             fk = self.facets.get(key)
             if fk is None:
-                self.rep[key] = row
-                self.gens.append((row, G))
                 dv = b.c[G] - table.p[row]
                 dn = np.linalg.norm(dv, axis=1)
                 hull = None
                 if (dn > 1e-12 * (1.0 + abs(table.t[row]))).all():
                     hull = _hull_facets(dv / dn[:, None])
-                fk = np.zeros(0, np.int64) if hull is None else np.sort(_triple_key(np.sort(G[hull[0]], axis=1), n))
+                fk = np.zeros(0, np.int64)
+                if hull is not None:
+                    fk = np.sort(_triple_key(np.sort(G[hull[0]], axis=1), n))
+                    self.rep[key] = row
+                    self.gens.append((row, G))
                 self.facets[key] = fk
+            if len(fk) == 0:
+                continue  # flat
             self.rows.append(row)
             self.reps.append(self.rep[key])
-            if len(fk) == 0:
-                continue
             tri = np.stack([np.delete(q, s_, axis=0) for s_ in range(4)])
             table.queued[row] |= ~_in_sorted(fk, _triple_key(tri, n))
-
 
     def finish(self, table: _VertexTable) -> None:
         """Rows of one generator set are one vertex, with every generator (see :func:`_assemble`)."""
