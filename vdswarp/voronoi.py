@@ -47,9 +47,13 @@ Spheres closer than about ``1e-9 * |t|`` in centre and radius are the same spher
 a degeneracy but not on it (a lattice moved by 1e-6..1e-9) puts several balls' tangency roots
 within the trace's start window (1e-8 relative); those that enter are taken in the order of their
 own parameters, so the first of them is the next vertex: equal balls on cubic lattices so moved
-give exactly the Delaunay tetrahedra of qhull (``benchmarks/lattice_vs_qhull.py``). Left: near
+give exactly the Delaunay tetrahedra of qhull (``benchmarks/lattice_vs_qhull.py``). A sphere
+tangent to nine or more balls (to 1e-8 x (r_max + |t|): a ball removed from a dense packing
+leaves such a hole, tangent to its 10-110 contacts) is left along the facets of the convex hull of
+its tangency directions only, and its quadruples are one vertex with all those generators
+(:class:`_HullVertices`; zero-length arcs between its C(k, 4) quadruples ran away). Left: near
 rank-2 systems (four nearly cocircular balls of nearly equal radii in a plane: a near one-parameter
-family of tangent spheres) and packings less some of their balls (below).
+family of tangent spheres).
 
 Far radius: an empty sphere larger than 10^4 times the extent of the ball set (``r_all``, the
 diagonal of the centres' box plus twice the largest radius) is numerically a half-space in float64 (its tangency
@@ -992,6 +996,12 @@ class _HullVertices:
         if len(rows) == 0:
             return
         self.seen[rows] = True
+        # most flagged rows (~10% of a random set's) have two or three extra tangent balls: count
+        # first, list the few with many
+        cnt, _ = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, 0)
+        rows = rows[(cnt >= _HULL_MIN) & (cnt <= _HULL_MAX)]
+        if len(rows) == 0:
+            return
         cnt, balls = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, _HULL_MAX)
         n = b.n
         for k in np.nonzero((cnt >= _HULL_MIN) & (cnt <= _HULL_MAX))[0]:
