@@ -823,38 +823,42 @@ def test_hull_facets_of_points_on_a_sphere():
     assert voronoi._hull_facets(circle) is None  # flat
 
 
-def test_twelve_balls_tangent_to_one_sphere_give_one_vertex_and_its_hull_edges():
-    # 12 balls of different radii tangent to the unit sphere at the icosahedron's vertices, and
-    # outer balls that do not enter it: one vertex of degree 12, left by the 20 edges of the
-    # icosahedron's faces; every other vertex as the brute-force oracle has it
-    g = (1 + 5 ** 0.5) / 2
-    ico = np.array([(0, s1, s2 * g) for s1 in (-1, 1) for s2 in (-1, 1)], float)
-    ico = np.concatenate([ico, np.roll(ico, 1, axis=1), np.roll(ico, 2, axis=1)])
-    ico /= np.linalg.norm(ico, axis=1, keepdims=True)
-    rng = np.random.default_rng(3)
-    r12 = rng.uniform(0.3, 0.8, 12)
-    c = list((1 + r12)[:, None] * ico)
-    r = list(r12)
-    while len(c) < 30:
+@pytest.mark.parametrize("k", [6, 12, 20])
+def test_k_balls_tangent_to_one_sphere_give_one_vertex_and_its_hull_edges(k):
+    # k balls of different radii tangent to the unit sphere in random directions, and outer balls
+    # that do not enter it: one vertex of degree k, left by one edge per facet of the hull of the
+    # tangency directions (k = 6: zero-length arcs join its quadruples; 12, 20: _HullVertices);
+    # every other vertex as the brute-force oracle has it (which lists C(k, 4) quadruples there)
+    rng = np.random.default_rng(k)
+    u = rng.normal(size=(k, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    rk = rng.uniform(0.2, 0.8, k)
+    c, r = list((1 + rk)[:, None] * u), list(rk)
+    while len(c) < k + 12:
         p, s = rng.uniform(-4, 4, 3), rng.uniform(0.3, 0.9)
-        if np.linalg.norm(p) - s > 1.05 and all(np.linalg.norm(p - q) >= s + t for q, t in zip(c, r)):
+        if np.linalg.norm(p) - s > 1.05:
             c.append(p)
             r.append(s)
     c, r = np.array(c), np.array(r)
     d = voronoi.build(c, r)
     v = np.nonzero(d.vertex_degree > 4)[0]
-    assert len(v) == 1 and d.vertex_degree[v[0]] == 12
-    assert set(d.vertex_generators(v[0]).tolist()) == set(range(12))
+    assert len(v) == 1 and d.vertex_degree[v[0]] == k
+    assert set(d.vertex_generators(v[0]).tolist()) == set(range(k))
     np.testing.assert_allclose(d.vertex_radii[v[0]], 1.0, atol=1e-9)
+    np.testing.assert_allclose(d.vertex_centers[v[0]], 0.0, atol=1e-9)
+    # the hull of the directions, by its own test: a triple is a facet when no direction lies
+    # above its plane
+    want = set()
+    for t in itertools.combinations(range(k), 3):
+        nrm = np.cross(u[t[1]] - u[t[0]], u[t[2]] - u[t[0]])
+        h = (u - u[t[0]]) @ nrm
+        if (h <= 1e-12).all() or (h >= -1e-12).all():
+            want.add(t)
+    assert len(want) == 2 * k - 4
     at = (d.edge_vertices == v[0]).any(axis=1)
-    faces = {tuple(sorted(t)) for t in np.array(
-        [(i, j, k) for i in range(12) for j in range(i + 1, 12) for k in range(j + 1, 12)
-         if np.linalg.norm(np.cross(ico[j] - ico[i], ico[k] - ico[i])) > 0
-         and np.allclose(np.linalg.norm(ico[[i, j, k]] - ico[[j, k, i]], axis=1), np.linalg.norm(ico[0] - ico[8]))]).tolist()}
-    assert len(faces) == 20
-    assert {tuple(t) for t in d.edge_balls[at].tolist()} == faces
+    assert {tuple(t) for t in d.edge_balls[at].tolist()} == want
     q, p, t = brute_vertices(c, r)
-    gen = (q < 12).all(axis=1) & (np.abs(t - 1.0) < 1e-6)  # the oracle lists C(12, 4) quadruples there
+    gen = (q < k).all(axis=1) & (np.abs(t - 1.0) < 1e-6)
     other = np.nonzero(d.vertex_degree == 4)[0]
     np.testing.assert_array_equal(d.vertex_balls[other], q[~gen])
     np.testing.assert_allclose(d.vertex_radii[other], t[~gen], atol=1e-7, rtol=1e-7)
