@@ -998,7 +998,7 @@ class _HullVertices:
         self.seen[rows] = True
         # most flagged rows (~10% of a random set's) have two or three extra tangent balls: count
         # first, list the few with many
-        cnt, _ = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, 0)
+        cnt, _ = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, 1)
         rows = rows[(cnt >= _HULL_MIN) & (cnt <= _HULL_MAX)]
         if len(rows) == 0:
             return
