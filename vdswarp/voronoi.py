@@ -923,6 +923,7 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
 _HULL_MIN = 9
 _HULL_MAX = 160
 _HULL_TOL = 1.0e-8
+_HULL_TMAX = 2.0  # only spheres of radius up to this x the largest ball
 
 
 def _hull_facets(u: np.ndarray, tol: float = 1e-9):
@@ -993,6 +994,10 @@ class _HullVertices:
             self.seen = np.concatenate([self.seen, np.zeros(max(len(table.t), 2 * len(self.seen)), bool)])
         rows = np.unique(ids[table.degenerate[ids]])
         rows = rows[~self.seen[rows]]
+        # holes only: a sphere larger than the balls (under a bed resting on a plane, |t| up to
+        # 1e4 x the extent) is nearly tangent to many of them at 1e-8 x |t| without being one
+        # vertex (a granular cup: such merged vertices made every update a build, 3.5 x slower)
+        rows = rows[np.abs(table.t[rows]) <= _HULL_TMAX * b.rmax]
         if len(rows) == 0:
             return
         self.seen[rows] = True
