@@ -2369,7 +2369,6 @@ def vertices_entered(
                             return
 
 
-
 @wp.kernel
 def list_tangent_balls(
     g: BallGrid,

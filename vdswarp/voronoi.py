@@ -917,9 +917,10 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
     return ids
 
 
-#: a degenerate sphere with at least this many generators (tangent to 1e-9 x (r_max + |t|)) is
-#: left along the facets of the hull of its tangency directions (:class:`_HullVertices`); with
-#: fewer its quadruples are joined by zero-length arcs as before (a cubic lattice's 8: 70 of them)
+#: a degenerate sphere (radius up to ``_HULL_TMAX`` x the largest ball) with at least this many
+#: generators (tangent to ``_HULL_TOL`` x (r_max + |t|)) is left along the facets of the hull of
+#: its tangency directions (:class:`_HullVertices`); with fewer its quadruples are joined by
+#: zero-length arcs as before (a cubic lattice's 8: 70 of them)
 _HULL_MIN = 9
 _HULL_MAX = 160
 _HULL_TOL = 1.0e-8
@@ -969,7 +970,7 @@ class _HullVertices:
     tangency directions only.
 
     Where k >= ``_HULL_MIN`` balls are tangent to one empty sphere (a ball removed from a dense
-    packing leaves a hole tangent to its 10-30 contacts, to ~1e-8), joining its quadruples by
+    packing leaves a hole tangent to its 10-110 contacts, to ~1e-8), joining its quadruples by
     zero-length arcs visits up to C(k, 4) of them (27,405 for k = 30), each traced four times.
     Near the sphere's centre x the distance to ball j falls at the rate u . n_j along a direction
     u (n_j: the unit vector from x to c_j), so the cells around x are the normal cones of the
@@ -982,8 +983,9 @@ class _HullVertices:
     :func:`_merge_degenerate`."""
 
     def __init__(self):
-        self.facets = {}  # generator set (bytes of the sorted indices) -> sorted facet triple keys
-        self.rep = {}  # generator set -> the first row found with it (the merged vertex's row)
+        # generator set (bytes of the sorted indices) -> (sorted facet triple keys, the first row
+        # found with it: the merged vertex's row); no keys for a flat set
+        self.sets = {}
         self.seen = np.zeros(0, dtype=bool)  # rows examined
         self.rows, self.reps, self.gens = [], [], []
 
@@ -1014,8 +1016,8 @@ class _HullVertices:
             q = table.quads[row]
             G = np.union1d(balls[k, : cnt[k]], q)
             key = G.tobytes()
-            fk = self.facets.get(key)
-            if fk is None:
+            known = self.sets.get(key)
+            if known is None:
                 dv = b.c[G] - table.p[row]
                 dn = np.linalg.norm(dv, axis=1)
                 hull = None
@@ -1024,13 +1026,13 @@ class _HullVertices:
                 fk = np.zeros(0, np.int64)
                 if hull is not None:
                     fk = np.sort(_triple_key(np.sort(G[hull[0]], axis=1), n))
-                    self.rep[key] = row
                     self.gens.append((row, G))
-                self.facets[key] = fk
+                known = self.sets[key] = (fk, row)
+            fk, rep = known
             if len(fk) == 0:
                 continue  # flat
             self.rows.append(row)
-            self.reps.append(self.rep[key])
+            self.reps.append(rep)
             tri = np.stack([np.delete(q, s_, axis=0) for s_ in range(4)])
             table.queued[row] |= ~_in_sorted(fk, _triple_key(tri, n))
 
@@ -1160,7 +1162,6 @@ def _trace_all(
         dirty[cand[~busy]] = False
         rq, slot = np.nonzero(open_he[busy])
         vq = cand[busy][rq]
-        facets = None
         if len(vq) == 0:
             if far_done:
                 break
@@ -1176,9 +1177,9 @@ def _trace_all(
         if chunk and len(vq) > CHUNK_MIN:
             cls = ((vq * 2654435761) >> 7) % CHUNK_K
             sel = cls == (rounds % CHUNK_K)
-            vq, slot = vq[sel], slot[sel]
-            if len(vq) == 0 and facets is None:
+            if not sel.any():
                 continue
+            vq, slot = vq[sel], slot[sel]
         table.queued[vq, slot] = True
         quads = table.quads[vq]
         keep = np.ones((len(vq), 4), dtype=bool)
@@ -1192,14 +1193,6 @@ def _trace_all(
             ht = np.full(len(vq), 1.0e300)
             hp[inr] = hint_p[vq[inr], slot[inr]]
             ht[inr] = hint_t[vq[inr], slot[inr]]
-        if facets is not None:
-            # the hull facets of degenerate vertices (_HullVertices), with no hint
-            vq = np.concatenate([vq, facets[0]])
-            triples = np.concatenate([triples, facets[1]])
-            excl = np.concatenate([excl, facets[2]])
-            if hp is not None:
-                hp = np.concatenate([hp, np.zeros((len(facets[0]), 3))])
-                ht = np.concatenate([ht, np.full(len(facets[0]), 1.0e300)])
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
         hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
