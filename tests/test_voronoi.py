@@ -499,6 +499,30 @@ def test_bed_on_a_plane_update_equals_build():
         d = d2
 
 
+def test_separate_balls_exactly_tangent_to_one_plane():
+    # every ball touches z = 0 exactly (centre height = radius) and no two balls touch: the plane
+    # is a sphere of infinite radius tangent to all of them (the ninth session's "80 such balls
+    # never finish" was its generator looping, not the build)
+    rng = np.random.default_rng(4)
+    c, r = np.zeros((0, 3)), np.zeros(0)
+    while len(r) < 40:
+        s = rng.uniform(0.5, 1.0)
+        p = np.r_[rng.uniform(0, 14, 2), s]
+        if np.all(np.linalg.norm(c - p, axis=1) >= s + r):
+            c, r = np.vstack([c, p]), np.r_[r, s]
+    assert_same_vertices(voronoi.build(c, r), c, r)
+    # a 32 x 32 bed of such balls (jittered square grid, gaps >= 0): every vertex empty and
+    # tangent by brute force, and a small motion gives the same diagram by update and by build
+    k = 32
+    g = np.stack(np.meshgrid(np.arange(k), np.arange(k)), -1).reshape(-1, 2) * 2.2
+    r = rng.uniform(0.5, 1.0, k * k)
+    c = np.column_stack([g + rng.uniform(-0.1, 0.1, g.shape), r])
+    d = voronoi.build(c, r)
+    assert len(d.vertex_radii) > 2 * k * k and _empty_and_tangent(d, c, r)
+    c2 = c + np.column_stack([rng.normal(scale=1e-3, size=(k * k, 2)), np.zeros(k * k)])
+    assert_same_diagram(d.update(c2), voronoi.build(c2, r))
+
+
 def test_mixed_radii_one_to_fifteen():
     # big and small balls, as a packing of different radii produces
     rng = np.random.default_rng(13)

@@ -1765,7 +1765,9 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     dup = np.zeros(len(pq), dtype=bool)
     dup[o[1:][same]] = True
     dup[o[:-1][same]] = True
-    ok = ~b.entered(pp, pt, 1.0e-12) & (proot >= 0) & ~dup
+    # a sphere the motion took past the far radius is at infinity now, as in a build (the huge
+    # spheres under a bed resting on a plane swing by ~1e5 x the motion)
+    ok = ~b.entered(pp, pt, 1.0e-12) & (proot >= 0) & ~dup & (pt <= b.t_far)
     # prior index of each old vertex row (-1: not kept)
     pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
