@@ -81,6 +81,16 @@ def make(regime, rng, n):
         s = (n / 0.05) ** 0.5
         z = r + rng.choice([0, 0, 3.0], n) * rng.uniform(0, 1, n)
         return np.column_stack([rng.uniform(0, s, (n, 2)), z]), r
+    if regime == "bed":
+        # separate balls exactly tangent to z = 0 (a jittered square grid, gaps >= 0), a few loose
+        # balls above: the huge spheres under the bed sit at the far radius
+        k = max(int(np.sqrt(n * 0.8)), 2)
+        g = np.stack(np.meshgrid(np.arange(k), np.arange(k)), -1).reshape(-1, 2) * 2.2
+        rb = rng.uniform(0.5, 1.0, len(g))
+        bed = np.column_stack([g + rng.uniform(-0.1, 0.1, g.shape), rb])
+        m = max(n - len(g), 0)
+        top = np.column_stack([rng.uniform(0, 2.2 * k, (m, 2)), rng.uniform(3.0, 3.0 + m / k, m)])
+        return np.vstack([bed, top]), np.r_[rb, rng.uniform(0.5, 1.0, m)]
     if regime == "touching":
         c, r = [np.zeros(3)], [1.0]
         while len(c) < n:
@@ -105,7 +115,7 @@ def make(regime, rng, n):
 
 
 REGIMES = ["cluster", "ratio50", "scale_small", "scale_big", "offset", "near_dup", "line", "two_scales",
-           "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8"]
+           "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8", "bed"]
 
 
 def lost_pairs(d, q):
@@ -169,18 +179,20 @@ def main() -> int:
     ap.add_argument("--sets", type=int, default=50, help="sets per regime")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--regimes", nargs="*", default=REGIMES)
+    ap.add_argument("--size", default="", help="LO,HI: ball counts drawn in [LO, HI) (default 6,32; update 8,60)")
     ap.add_argument("--update", default="", help="compare update with build for these move amplitudes")
     ap.add_argument("--oracle-tol", type=float, default=1e-9,
                     help="the oracle's emptiness tolerance (relative to the extent); near a degeneracy the "
                          "default also accepts spheres a ball enters by up to it (both splits of a nearly "
                          "cospherical cell): 1e-12 gives the oracle one answer there")
     a = ap.parse_args()
+    size = tuple(int(x) for x in a.size.split(",")) if a.size else None
     if a.update:
         amps = [float(x) for x in a.update.split(",")]
         print(f"{'regime':14s} {'sets':>5s} {'moves':>6s} {'update != build':>16s}")
         for reg in a.regimes:
             rng = np.random.default_rng([a.seed, REGIMES.index(reg)])
-            bad = sum(update_differs(*make(reg, rng, int(rng.integers(8, 60))), rng, amps, k % 3 == 0)
+            bad = sum(update_differs(*make(reg, rng, int(rng.integers(*(size or (8, 60))))), rng, amps, k % 3 == 0)
                       for k in range(a.sets))
             print(f"{reg:14s} {a.sets:5d} {a.sets * len(amps):6d} {bad:16d}", flush=True)
         return 0
@@ -190,7 +202,7 @@ def main() -> int:
         reasons = {}
         lost_sets = 0
         for _ in range(a.sets):
-            c, r = make(reg, rng, int(rng.integers(6, 32)))
+            c, r = make(reg, rng, int(rng.integers(*(size or (6, 32)))))
             why, lost = failed(c, r, a.oracle_tol)
             lost_sets += lost > 0
             if why:
