@@ -225,3 +225,33 @@ def test_scenes_place_every_ball_at_ratio_10(name, tmp_path):
     scene = mod.build(args)
     r = scene.state.radii.numpy()
     assert len(r) == 80 and r.max() / r.min() > 8.0
+
+
+def test_edges_flag_writes_the_diagram_and_leaves_the_run_unchanged(tmp_path):
+    import importlib
+
+    from pxr import Usd, UsdGeom
+
+    from vdswarp import voronoi
+
+    mod = importlib.import_module("vdswarp.scenes.plane")
+    (tmp_path / "e").mkdir()
+    a = run_scene(mod.build, _args(mod, tmp_path, "plane", frames=2), "plane")
+    b = run_scene(mod.build, _args(mod, tmp_path / "e", "plane", frames=2, extra=("--edges",)), "plane")
+    sa = Usd.Stage.Open(str(a.output))
+    sb = Usd.Stage.Open(str(b.output))
+    pa = UsdGeom.Points(sa.GetPrimAtPath("/World/balls")).GetPointsAttr()
+    pb = UsdGeom.Points(sb.GetPrimAtPath("/World/balls")).GetPointsAttr()
+    np.testing.assert_array_equal(np.array(pa.Get(2)), np.array(pb.Get(2)))
+    assert not sa.GetPrimAtPath("/World/edges")
+    bc = UsdGeom.BasisCurves(sb.GetPrimAtPath("/World/edges"))
+    assert bc.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0]
+    # frame 2's curves are those of the diagram of frame 2's balls
+    x = np.array(pb.Get(2), dtype=np.float64)
+    widths = UsdGeom.Points(sb.GetPrimAtPath("/World/balls")).GetWidthsAttr().Get(2)
+    r = np.array(widths, dtype=np.float64) / 2
+    r_true = b.scene.state.radii.numpy().astype(np.float64)
+    np.testing.assert_allclose(r, r_true, rtol=1e-6)
+    _, counts, pts = voronoi.build(x, r_true).edge_curves()
+    assert list(bc.GetCurveVertexCountsAttr().Get(2)) == list(counts) and len(counts) > 0
+    np.testing.assert_allclose(np.array(bc.GetPointsAttr().Get(2)), pts, atol=1e-6)

@@ -109,3 +109,46 @@ def test_parts_folder_of_something_else_is_never_deleted(tmp_path):
     w.write_frame(0, np.zeros((1, 3)), np.ones(1))
     w.close()
     assert out.exists() and not parts.exists()
+
+
+def test_edge_curves_are_basis_curves_and_resume(tmp_path):
+    from vdswarp import voronoi
+
+    xs, r = _frames(4, n=30)
+    curves = [voronoi.build(x, r).edge_curves()[1:] for x in xs]
+    a = tmp_path / "a.usda"
+    w = UsdWriter(a, fps=30, edges=True)
+    for k, x in enumerate(xs):
+        w.write_frame(k, x, r, edges=curves[k] if k != 2 else None)  # frame 2: no curves
+    w.close()
+    st = Usd.Stage.Open(str(a))
+    bc = UsdGeom.BasisCurves(st.GetPrimAtPath("/World/edges"))
+    kind = (bc.GetTypeAttr().Get(), bc.GetBasisAttr().Get(), bc.GetWrapAttr().Get())
+    assert kind == ("cubic", "bezier", "nonperiodic")
+    assert bc.GetWidthsInterpolation() == "constant"
+    np.testing.assert_allclose(bc.GetWidthsAttr().Get()[0], 0.1 * r.min(), rtol=1e-6)
+    assert bc.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
+    for k in (0, 3):
+        assert list(bc.GetCurveVertexCountsAttr().Get(k)) == list(curves[k][0])
+        np.testing.assert_allclose(np.array(bc.GetPointsAttr().Get(k)), curves[k][1], atol=1e-6)
+    assert len(bc.GetPointsAttr().Get(2)) == 0
+    # checkpoint + resume with edges gives the same file
+    b = tmp_path / "b.usda"
+    w = UsdWriter(b, fps=30, edges=True)
+    for k in range(2):
+        w.write_frame(k, xs[k], r, edges=curves[k])
+    meta = w.checkpoint()
+    w.abort()
+    w = UsdWriter.resume(meta)
+    for k in range(2, 4):
+        w.write_frame(k, xs[k], r, edges=curves[k] if k != 2 else None)
+    w.close()
+    assert a.read_text() == b.read_text()
+    w = UsdWriter(tmp_path / "c.usd", fps=30)
+    with pytest.raises(ValueError, match="edges=True"):
+        w.write_frame(0, xs[0], r, edges=curves[0])
+    w.abort()
+    w = UsdWriter(tmp_path / "d.usd", fps=30, edges=True)
+    with pytest.raises(ValueError, match="3k \\+ 1"):
+        w.write_frame(0, xs[0], r, edges=(np.array([5]), np.zeros((5, 3))))
+    w.abort()

@@ -886,3 +886,40 @@ def test_k_balls_tangent_to_one_sphere_give_one_vertex_and_its_hull_edges(k):
     other = np.nonzero(d.vertex_degree == 4)[0]
     np.testing.assert_array_equal(d.vertex_balls[other], q[~gen])
     np.testing.assert_allclose(d.vertex_radii[other], t[~gen], atol=1e-7, rtol=1e-7)
+
+
+def test_edge_curves_lie_on_trisectors_and_end_at_vertices():
+    rng = np.random.default_rng(3)
+    c = rng.uniform(0, 8, (60, 3))
+    r = rng.uniform(0.5, 1.5, 60)
+    d = voronoi.build(c, r)
+    R = 3.0
+    eid, counts, pts = d.edge_curves(max_radius=R, pieces=3)
+    assert (counts == 10).all() and counts.sum() == len(pts) and len(eid) > 100
+    ne = len(d.edge_balls)
+    ev = d.edge_vertices
+    off = np.r_[0, np.cumsum(counts)]
+    for k, e in enumerate(eid):
+        P = pts[off[k] : off[k + 1]]
+        tri = d.edge_balls[e] if e < ne else d.closed_edges[e - ne]
+        if e < ne:
+            for end, v in zip((P[0], P[-1]), ev[e]):
+                if v >= 0:  # a finite end is its vertex; an unbounded one is cut at radius R
+                    np.testing.assert_allclose(end, d.vertex_centers[v], atol=1e-9)
+                    assert d.vertex_radii[v] <= R
+                else:
+                    assert abs(np.linalg.norm(c[tri[0]] - end) - r[tri[0]] - R) < 1e-6
+        for s in range(0, len(P) - 1, 3):  # the cubics stay on the trisector (to 1e-3 of a chord)
+            B = P[s : s + 4]
+            chord = np.linalg.norm(B[3] - B[0])
+            for u in (0.2, 0.5, 0.8):
+                bern = np.array([(1 - u) ** 3, 3 * (1 - u) ** 2 * u, 3 * (1 - u) * u**2, u**3])
+                x = bern @ B
+                t = np.linalg.norm(c[tri] - x, axis=1) - r[tri]
+                assert t.max() - t.min() <= 1e-3 * chord + 1e-12
+    # drawn: exactly the edges whose vertices are within R (and the unbounded ones from such a vertex)
+    tv = np.where(ev >= 0, d.vertex_radii[np.maximum(ev, 0)], -np.inf)
+    want = np.nonzero((tv <= R).all(axis=1) & ((ev >= 0).any(axis=1)))[0]
+    np.testing.assert_array_equal(np.sort(eid[eid < ne]), want)
+    with pytest.raises(ValueError, match="max_radius"):
+        d.edge_curves(max_radius=-1.0)

@@ -69,3 +69,58 @@ def _edge_bezier(d, edges, max_radius, pieces):
     eid = np.repeat(ids, pieces)
     ok = w > 0
     return eid[ok], P[ok, 0], P[ok, 1], P[ok, 2], w[ok]
+
+
+def _edge_curves(d, max_radius, pieces):
+    """Cubic Bézier curves of the edges drawn within empty-sphere radius R (see
+    :meth:`~vdswarp.voronoi.Diagram.edge_curves`)."""
+    empty = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    if d.num_balls == 0:
+        return empty
+    R = float(max_radius) if max_radius is not None else 2.0 * float(d.radii.max())
+    if not (np.isfinite(R) and R > 0):
+        raise ValueError(f"edge_curves: max_radius must be positive and finite, got {max_radius!r}")
+    pieces = max(int(pieces), 1)
+    ne = len(d.edge_balls)
+    ev = d.edge_vertices
+    tv = np.where(ev >= 0, d.vertex_radii[np.maximum(ev, 0)] if len(d.vertex_radii) else 0.0, -np.inf)
+    finite = (ev >= 0).all(axis=1) & (tv <= R).all(axis=1)
+    one_end = (ev[:, 0] >= 0) & (ev[:, 1] < 0) & (tv[:, 0] <= R)
+    no_end = (ev < 0).all(axis=1)
+    ids = np.concatenate([np.nonzero(finite | one_end | no_end)[0], ne + np.arange(len(d.closed_edges))])
+    eid, P0, P1, P2, w = _edge_bezier(d, ids, R, pieces)
+    if len(eid) == 0:
+        return empty
+    # every kept edge has all its pieces (a piece is dropped only with its whole trisector)
+    k = len(eid) // pieces
+    eid = eid.reshape(k, pieces)[:, 0]
+    P0, P1, P2 = (a.reshape(k, pieces, 3) for a in (P0, P1, P2))
+    w = w.reshape(k, pieces)
+    keep = np.ones(k, dtype=bool)
+    # an edge with one end on an ellipse (near-parabolic, cut at the far radius) is drawn by
+    # edge_bezier as a full turn: not drawn here; nor are vertex-less edges beyond R, or empty arcs
+    first = P0[:, 0]
+    last = P2[:, -1]
+    span = np.linalg.norm(P0 - P2, axis=2).sum(axis=1)
+    loop = np.linalg.norm(first - last, axis=1) <= 1e-9 * (1.0 + span)
+    is_one = np.isin(eid, np.nonzero(one_end)[0])
+    keep &= ~(loop & is_one) & (span > 0)
+    closed = eid >= ne
+    if closed.any():
+        c = d.centers[d.closed_edges[eid[closed] - ne, 0]]
+        rr = d.radii[d.closed_edges[eid[closed] - ne, 0]]
+        t = np.linalg.norm(P0[closed] - c[:, None, :], axis=2) - rr[:, None]
+        keep[np.nonzero(closed)[0][(t > R * (1.0 + 1e-9)).any(axis=1)]] = False
+    eid, P0, P1, P2, w = eid[keep], P0[keep], P1[keep], P2[keep], w[keep]
+    # rational quadratic -> cubic: handles k (P1 - P0), k (P1 - P2), k = 4 w / (3 (1 + w)):
+    # exact for w = 1 (a parabola arc), the classic approximation of a circular arc otherwise
+    kk = (4.0 * w / (3.0 * (1.0 + w)))[..., None]
+    Q1 = P0 + kk * (P1 - P0)
+    Q2 = P2 + kk * (P1 - P2)
+    m = len(eid)
+    pts = np.empty((m, 3 * pieces + 1, 3))
+    pts[:, 0:-1:3] = P0
+    pts[:, 1::3] = Q1
+    pts[:, 2::3] = Q2
+    pts[:, -1] = P2[:, -1]
+    return eid, np.full(m, 3 * pieces + 1, dtype=np.int64), pts.reshape(-1, 3)

@@ -19,6 +19,9 @@ start/end time codes = first/last frame written):
 - ``/World/instancer`` (``instancer=True``): a ``UsdGeom.PointInstancer`` of a unit sphere with
   time-sampled ``positions``, ``scales`` = r, ``protoIndices`` and ``ids``, for viewers that draw
   points poorly; the Points prim is then made invisible.
+- ``/World/edges`` (``edges=True``): ``UsdGeom.BasisCurves`` (``cubic``, ``bezier`` basis) with
+  time-sampled ``points`` [m], ``curveVertexCounts`` and ``extent``, and one constant width: the
+  edges of each frame's Voronoi diagram (:meth:`vdswarp.voronoi.Diagram.edge_curves`).
 
 The parts folder is replaced when it holds only a previous run's streams (an interrupted run);
 anything else there is an error, never deleted. A writer can be checkpointed
@@ -78,6 +81,8 @@ class UsdWriter:
         fps: frames per second (time codes per second) [1/s].
         instancer: also write a PointInstancer of spheres.
         exact: also write the float64 centres and radii as primvars (see the module docstring).
+        edges: also write a ``BasisCurves`` prim of the diagram's edges (``write_frame(edges=)``).
+        edge_width: its curve width [m] (default: a tenth of the first frame's smallest radius).
         kind: what wrote the stage ("granular", "packing", "sph"), in its customLayerData.
         root: name of the root Xform prim.
     """
@@ -85,9 +90,10 @@ class UsdWriter:
     _STREAMS = ("extent", "points", "widths", "velocities", "ids")
     _INST_STREAMS = ("i_positions", "i_scales", "i_proto", "i_ids")
     _EXACT_STREAMS = ("x_centers", "x_radii")
+    _EDGE_STREAMS = ("e_extent", "e_counts", "e_points")
 
     def __init__(self, path, *, fps: float, instancer: bool = False, root: str = "World", exact: bool = False,
-                 kind: str = "granular", _resume=None):
+                 kind: str = "granular", edges: bool = False, edge_width: float | None = None, _resume=None):
         self.path = Path(path)
         if self.path.suffix.lower() not in SUFFIXES:
             raise ValueError(f"USD output must end in {' or '.join(SUFFIXES)}, got {str(path)!r}")
@@ -98,11 +104,15 @@ class UsdWriter:
         self.fps = float(fps)
         self.instancer = bool(instancer)
         self.exact = bool(exact)
+        self.edges = bool(edges)
+        if edge_width is not None and not (np.isfinite(edge_width) and edge_width > 0):
+            raise ValueError(f"edge_width must be positive, got {edge_width!r}")
+        self.edge_width = None if edge_width is None else float(edge_width)
         self.kind = str(kind)  # what wrote the stage (customLayerData "vdswarp")
         self.root = root
         self.parts = self.path.with_name(self.path.name + ".parts")
         names = (self._STREAMS + (self._INST_STREAMS if self.instancer else ())
-                 + (self._EXACT_STREAMS if self.exact else ()))
+                 + (self._EXACT_STREAMS if self.exact else ()) + (self._EDGE_STREAMS if self.edges else ()))
         if _resume is None:
             if self.parts.exists():
                 self._remove_stale_parts()
@@ -129,7 +139,7 @@ class UsdWriter:
 
     def _remove_stale_parts(self) -> None:
         """Remove the parts folder of an earlier (interrupted) run; refuse anything else."""
-        ours = set(self._STREAMS + self._INST_STREAMS + self._EXACT_STREAMS)
+        ours = set(self._STREAMS + self._INST_STREAMS + self._EXACT_STREAMS + self._EDGE_STREAMS)
         entries = list(self.parts.iterdir()) if self.parts.is_dir() else None
         if entries is None or any(
             not e.is_file() or not (e.name in ours or (e.name.startswith("mesh_") and e.name.endswith(".npz")))
@@ -142,7 +152,7 @@ class UsdWriter:
     # -- content -----------------------------------------------------------------------------------
     def add_mesh(self, name: str, vertices, faces) -> None:
         """A static triangle mesh prim ``/World/<name>`` (vertices [m] (V, 3), faces (F, 3))."""
-        if not _NAME.match(name) or name in ("balls", "instancer"):
+        if not _NAME.match(name) or name in ("balls", "instancer", "edges"):
             raise ValueError(f"mesh name {name!r} is not a valid, free USD prim name")
         v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
@@ -153,8 +163,10 @@ class UsdWriter:
             with open(tmp, "wb") as fh:
                 np.savez(fh, vertices=v, faces=f)
 
-    def write_frame(self, frame: int, positions, radii, *, velocities=None, ids=None) -> None:
-        """Append one frame (time code ``frame``): positions [m] (n, 3), radii [m] (n,)."""
+    def write_frame(self, frame: int, positions, radii, *, velocities=None, ids=None, edges=None) -> None:
+        """Append one frame (time code ``frame``): positions [m] (n, 3), radii [m] (n,); with
+        ``edges=True`` at construction, ``edges`` = (vertex counts (K,), control points (P, 3) [m])
+        of cubic Bézier curves (None: no curves this frame)."""
         if self.closed:
             raise ValueError("UsdWriter is closed")
         frame = int(frame)
@@ -167,6 +179,17 @@ class UsdWriter:
             raise ValueError(f"radii must have shape ({n},), got {r.shape}")
         v = np.zeros((n, 3)) if velocities is None else np.asarray(velocities).reshape(n, 3)
         ids = np.arange(n) if ids is None else np.asarray(ids).reshape(n)
+        if edges is not None and not self.edges:
+            raise ValueError("write_frame: edges given, but the writer was made without edges=True")
+        if self.edges:
+            counts, cpts = (np.zeros(0, np.int64), np.zeros((0, 3))) if edges is None else edges
+            counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+            cpts = np.asarray(cpts, dtype=np.float64).reshape(-1, 3)
+            if counts.sum() != len(cpts) or (counts < 4).any() or ((counts - 1) % 3 != 0).any():
+                raise ValueError(f"write_frame: edge curves need 3k + 1 >= 4 points each, summing to "
+                                 f"the {len(cpts)} points given")
+            if self.edge_width is None:
+                self.edge_width = 0.1 * float(r.min()) if n else 1e-3
         if n:
             lo = (x - r[:, None]).min(axis=0)
             hi = (x + r[:, None]).max(axis=0)
@@ -188,6 +211,11 @@ class UsdWriter:
             f["i_scales"].write(key + _vec3_text(np.repeat(r[:, None], 3, axis=1)) + ",\n")
             f["i_proto"].write(key + _scalar_text(np.zeros(n, dtype=np.int64), "%d") + ",\n")
             f["i_ids"].write(key + _scalar_text(ids.astype(np.int64), "%d") + ",\n")
+        if self.edges:
+            elo, ehi = (cpts.min(axis=0), cpts.max(axis=0)) if len(cpts) else (np.zeros(3), np.zeros(3))
+            f["e_extent"].write(key + _vec3_text(np.stack([elo, ehi])) + ",\n")
+            f["e_counts"].write(key + _scalar_text(counts, "%d") + ",\n")
+            f["e_points"].write(key + _vec3_text(cpts) + ",\n")
         if self.first_frame is None:
             self.first_frame = frame
         self.last_frame = frame
@@ -203,6 +231,8 @@ class UsdWriter:
             "fps": self.fps,
             "instancer": self.instancer,
             "exact": self.exact,
+            "edges": self.edges,
+            "edge_width": self.edge_width,
             "kind": self.kind,
             "root": self.root,
             "first_frame": self.first_frame,
@@ -219,7 +249,8 @@ class UsdWriter:
             raise ValueError(f"cannot resume USD output: {parts} is missing")
         return cls(
             meta["path"], fps=meta["fps"], instancer=meta["instancer"], root=meta["root"],
-            exact=meta.get("exact", False), kind=meta.get("kind", "granular"), _resume=meta
+            exact=meta.get("exact", False), kind=meta.get("kind", "granular"), edges=meta.get("edges", False),
+            edge_width=meta.get("edge_width"), _resume=meta
         )
 
     # -- assembly ----------------------------------------------------------------------------------
@@ -275,6 +306,20 @@ class UsdWriter:
                         "        float[] primvars:displayOpacity = [0.35]\n"
                         "    }\n"
                     )
+                if self.edges:
+                    out.write(
+                        '\n    def BasisCurves "edges"\n    {\n'
+                        '        uniform token type = "cubic"\n'
+                        '        uniform token basis = "bezier"\n'
+                        '        uniform token wrap = "nonperiodic"\n'
+                        f"        float[] widths = [{self.edge_width or 1e-3:.9g}] (\n"
+                        '            interpolation = "constant"\n        )\n'
+                        "        color3f[] primvars:displayColor = [(0.9, 0.35, 0.1)]\n"
+                    )
+                    self._attr(out, "float3[] extent", "e_extent")
+                    self._attr(out, "int[] curveVertexCounts", "e_counts")
+                    self._attr(out, "point3f[] points", "e_points")
+                    out.write("    }\n")
                 if self.instancer:
                     out.write(
                         '\n    def PointInstancer "instancer"\n    {\n'

@@ -295,6 +295,22 @@ class Diagram:
         """
         return _edge_bezier(self, edges, max_radius, pieces)
 
+    def edge_curves(self, *, max_radius: float | None = None, pieces: int = 2):
+        """The edges as cubic Bézier curves, for drawing (USD ``BasisCurves``, ``bezier`` basis).
+
+        Drawn: the edges whose end vertices' empty spheres have radius at most ``max_radius``
+        [length] (default: twice the largest ball radius), unbounded ends cut where the sphere
+        reaches it, and the vertex-less edges within it. Each edge is ``pieces`` cubic segments
+        (one curve of ``3 pieces + 1`` control points), each the cubic of a rational quadratic
+        arc of :meth:`edge_bezier` with handles ``4 w / (3 (1 + w))`` of the way to its middle
+        point: exact ends and end tangents, exact for parabolic arcs, close for the others.
+
+        Returns:
+            (edge_index (K,) numbered as in :meth:`edge_points_at_radius`, vertex counts (K,),
+            control points (sum of counts, 3) [length]).
+        """
+        return _edge_curves(self, max_radius, pieces)
+
     def insert(self, new_centers, new_radii) -> Diagram:
         """Diagram with balls added (new indices follow the old ones); see :func:`insert`."""
         return insert(self, new_centers, new_radii)
@@ -1550,7 +1566,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
 
 
 # the remaining helpers (edge geometry, update) live in _voronoi_geom to keep this module short
-from ._voronoi_geom import _edge_bezier, _edge_points_at_radius  # noqa: E402
+from ._voronoi_geom import _edge_bezier, _edge_curves, _edge_points_at_radius  # noqa: E402
 
 
 def _edgeless_faces(b: _Builder, seed_pairs: np.ndarray, vertex_balls: np.ndarray) -> tuple:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .._progress import CountLines
-from ..granular import GranularParams, GranularSolver, PhaseTimers, kinetic_energy
+from ..granular import GranularParams, GranularSolver, PhaseTimers, kinetic_energy, update_diagram
 from ..io import atomic_path, atomic_write, check_output_path
 from ..sph import SPHModel, SPHState
 
@@ -110,6 +110,10 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60
     g.add_argument("--preview", default=None, help="PNG of the last frame (default: OUT.png)")
     g.add_argument("--no-preview", action="store_true", help="write no PNG")
     g.add_argument("--instancer", action="store_true", help="also write a PointInstancer of spheres")
+    g.add_argument(
+        "--edges", action="store_true",
+        help="also write each frame's Voronoi edges (empty spheres up to 2 r_max) as BasisCurves",
+    )
     g.add_argument(
         "--contacts",
         choices=("diagram", "grid"),
@@ -300,11 +304,10 @@ def run_scene(build, args, name: str) -> RunResult:
         solver.timers = timers = PhaseTimers.from_dict(meta["timers"])
         writer = UsdWriter.resume(meta["usd"])
     else:
-        writer = UsdWriter(out, fps=scene.fps, instancer=args.instancer)
+        writer = UsdWriter(out, fps=scene.fps, instancer=args.instancer, edges=args.edges)
         for mname, mesh in scene.meshes.items():
             writer.add_mesh(mname, mesh.vertices, mesh.faces)
-        with timers("write"):
-            _write_frame(writer, 0, state)
+        _write_frame(writer, 0, state, solver, timers)
     ids = None  # noqa: F841 (ids are the state order; balls are never removed)
     prog = _Progress(args.num_frames, args.quiet, start_frame)
     if not args.quiet:
@@ -322,8 +325,7 @@ def run_scene(build, args, name: str) -> RunResult:
             for _ in range(scene.steps_per_frame):
                 stats = solver.step(state, scene.dt)
                 worst = max(worst, stats.get("max_overlap", 0.0))
-            with timers("write"):
-                _write_frame(writer, f, state)
+            _write_frame(writer, f, state, solver, timers)
             if args.checkpoint_every and f % args.checkpoint_every == 0 and f < args.num_frames:
                 with timers("write"):
                     _save_checkpoint(ckpt, f, state, writer, timers, key)
@@ -373,10 +375,20 @@ def run_scene(build, args, name: str) -> RunResult:
     return RunResult(scene, solver, out, preview, timings, inv)
 
 
-def _write_frame(writer, frame, state):
-    writer.write_frame(
-        frame, state.positions.numpy(), state.radii.numpy(), velocities=state.velocities.numpy()
-    )
+def _write_frame(writer, frame, state, solver, timers):
+    """One USD frame of ``state`` (phase ``write``; with edges the diagram, phase ``edges``)."""
+    x = state.positions.numpy()
+    r = state.radii.numpy()
+    curves = None
+    if writer.edges and len(r):
+        # the diagram of the written positions (the solver's is of the positions before the
+        # overlap resolution); the solver keeps its own, so the run is the same with or without
+        with timers("edges"):
+            d, _ = update_diagram(solver.diagram, x.astype(np.float64), r.astype(np.float64))
+            _, counts, pts = d.edge_curves()
+            curves = (counts, pts)
+    with timers("write"):
+        writer.write_frame(frame, x, r, velocities=state.velocities.numpy(), edges=curves)
 
 
 def _save_checkpoint(path, frame, state, writer, timers, key):
