@@ -923,3 +923,20 @@ def test_edge_curves_lie_on_trisectors_and_end_at_vertices():
     np.testing.assert_array_equal(np.sort(eid[eid < ne]), want)
     with pytest.raises(ValueError, match="max_radius"):
         d.edge_curves(max_radius=-1.0)
+
+
+def test_resting_bed_in_a_cup_has_no_merged_hull_vertex_and_updates_in_place(monkeypatch):
+    # two consecutive steps of the cup scene (400 balls settled on its floor, float32 positions):
+    # the huge spheres under the bed are tangent to many floor balls within 1e-8 x |t|; merging
+    # them as one hull vertex (no size limit) made every update of the scene a build (24.7 -> 86 s)
+    z = np.load(Path(__file__).parent / "data" / "cup_bed_steps_179_180.npz")
+    c0, c1, r = z["before"], z["after"], z["radii"]
+    d0 = voronoi.build(c0, r)
+    assert (d0.vertex_degree == 4).all() and _empty_and_tangent(d0, c0, r)
+    fresh = voronoi.build(c1, r)
+    calls = []
+    real = voronoi.build
+    monkeypatch.setattr(voronoi, "build", lambda *a, **k: calls.append(1) or real(*a, **k))
+    d1 = d0.update(c1)
+    assert calls == []  # repaired in place, no fall-back build
+    assert_same_diagram(d1, fresh)
