@@ -65,7 +65,8 @@ the extent under the plane, where tracing in float64 would be noise, and this ru
 
 
 Update (``Diagram.update``, moved balls): the old vertices are re-solved where their generators
-moved them and kept if still empty; every old edge between two kept vertices is verified towards
+moved them and kept if still empty and within the far radius (the spheres under a bed resting on
+a plane swing past it with tiny motions); every old edge between two kept vertices is verified towards
 its expected end (``trace_from`` with ``verify_end``: the two end balls cannot enter between two
 empty ends, so only the other balls are searched; first by the hull of the arc as one convex piece
 in the (t, mu) plane -- no ball's linear form negative at a corner confirms it without a solve,
