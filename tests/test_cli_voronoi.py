@@ -107,3 +107,27 @@ def test_build_reports_progress_per_round():
     lines = []
     d = voronoi.build(*random_balls(3000, seed=1), progress=lines.append)
     assert len(lines) == d.stats["rounds"] and "vertices/s" in lines[-1] and "ETA" in lines[-1]
+
+
+def test_voronoi_usd_has_the_balls_and_the_edge_curves(tmp_path, capsys, shared):
+    from pxr import Usd, UsdGeom
+
+    from vdswarp import voronoi
+    from vdswarp.io import read_balls
+
+    src = shared / "data/balls/voropp_pack_six_cube_poly.xyzr"
+    out = tmp_path / "d.usda"
+    assert main(["voronoi", str(src), "--usd", str(out), "--edge-radius", "0.5", "--quiet"]) == 0
+    c, r = read_balls(src)
+    _, counts, pts = voronoi.build(c, r).edge_curves(max_radius=0.5)
+    st = Usd.Stage.Open(str(out))
+    balls = UsdGeom.Points(st.GetPrimAtPath("/World/balls"))
+    np.testing.assert_allclose(np.array(balls.GetPointsAttr().Get(0)), c, atol=1e-5)
+    bc = UsdGeom.BasisCurves(st.GetPrimAtPath("/World/edges"))
+    assert list(bc.GetCurveVertexCountsAttr().Get(0)) == list(counts) and len(counts) > 100
+    np.testing.assert_allclose(np.array(bc.GetPointsAttr().Get(0)), pts, atol=1e-5)
+    # bad values: one-line errors, nothing written
+    for extra in (["--usd", str(tmp_path / "x.obj")], ["--usd", str(tmp_path / "y.usd"), "--edge-radius", "0"]):
+        assert main(["voronoi", str(src), *extra]) == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.obj").exists() and not (tmp_path / "y.usd").exists()

@@ -25,6 +25,12 @@ def add_parser(sub) -> None:
     p.add_argument("--vertices", metavar="OUT.txt", help="write vertices 'i j k l x y z R' (Voronota's layout)")
     p.add_argument("--neighbors", metavar="OUT.txt", help="write neighbour pairs 'i j' (i < j), one per line")
     p.add_argument("--output", metavar="OUT.npz", help="write every array of the diagram to an .npz")
+    p.add_argument("--usd", metavar="OUT.usd",
+                   help="write the balls (UsdGeom.Points) and the diagram's edges (UsdGeom.BasisCurves, "
+                        "cubic Bezier) to a USD stage, in the ball file's units")
+    p.add_argument("--edge-radius", type=float, metavar="R", default=None,
+                   help="--usd: draw the edges whose vertex spheres have radius <= R, unbounded ends cut "
+                        "at R (default: 2 x the largest ball radius)")
     p.add_argument("--device", default="cpu", help="Warp device for the kernels (cpu, cuda:0)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="CPU threads for the kernels (default: VDSWARP_THREADS or every CPU available)")
@@ -55,10 +61,18 @@ def run(args) -> int:
     from .cli import UserError
     from .io import atomic_path, atomic_write, check_output_path, read_balls
 
-    outs = [("--vertices", args.vertices), ("--neighbors", args.neighbors), ("--output", args.output)]
+    outs = [("--vertices", args.vertices), ("--neighbors", args.neighbors), ("--output", args.output),
+            ("--usd", args.usd)]
     given = [str(check_output_path(p, flag).resolve()) for flag, p in outs if p]
     if len(set(given)) < len(given):
-        raise UserError("--vertices, --neighbors and --output must name different files")
+        raise UserError("--vertices, --neighbors, --output and --usd must name different files")
+    if args.usd:
+        from .usd import SUFFIXES
+
+        if not args.usd.lower().endswith(SUFFIXES):
+            raise UserError(f"--usd must end in {' or '.join(SUFFIXES)}, got {args.usd!r}")
+    if args.edge_radius is not None and not (np.isfinite(args.edge_radius) and args.edge_radius > 0):
+        raise UserError(f"--edge-radius must be positive, got {args.edge_radius!r}")
 
     if args.balls and args.random is not None:
         raise UserError("give either BALLS or --random N, not both")
@@ -107,6 +121,17 @@ def run(args) -> int:
                     neighbor_offsets=d.neighbor_offsets,
                     neighbor_indices=d.neighbor_indices,
                 )
+    if args.usd:
+        from .usd import UsdWriter
+
+        w = UsdWriter(args.usd, fps=1.0, exact=True, kind="voronoi", edges=True)
+        try:
+            _, counts, pts = d.edge_curves(max_radius=args.edge_radius)
+            w.write_frame(0, d.centers, d.radii, edges=(counts, pts))
+        except BaseException:
+            w.abort()
+            raise
+        w.close()
     if not args.quiet:
         print(
             f"balls {d.num_balls}, vertices {len(d.vertex_radii)}, edges {len(d.edge_balls) + len(d.closed_edges)}"
