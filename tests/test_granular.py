@@ -261,3 +261,34 @@ def test_separation_skipping_unmoved_pairs_equals_full_sweeps(seed):
     assert want[3] and got[3] and got[2] == want[2] > 3  # converged, same number of sweeps
     np.testing.assert_array_equal(got[1], want[1])
     np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
+
+
+def test_energy_cap_takes_the_gain_from_the_moved_balls_only():
+    from vdswarp.granular import cap_energy
+
+    g = np.array([0.0, 0.0, -9.81])
+    m = np.array([1.0, 2.0, 0.5])
+    p = np.array([[0.0, 0, 1.0], [1.0, 0, 1.0], [2.0, 0, 1.0]])
+    v0 = np.array([[0.0, 0, -1.0], [0.5, 0, 0.0], [0.0, 0, 0.0]])
+    x1 = p + [[0, 0, -0.01], [0.005, 0, 0], [0, 0, 0]]  # after the SPH substeps
+    x = x1.copy()
+    x[0, 2] += 0.02  # the contact phase lifts ball 0 above its start
+    v = np.array([[0.0, 0, 0.9], [0.5, 0, 0.0], [0.0, 0, 0.0]])
+
+    def energy(x, v):
+        return float((m * (0.5 * (v**2).sum(1) - x @ g)).sum())
+
+    assert energy(x, v) > energy(p, v0)
+    v2, removed = cap_energy(p, v0, x, v, x1, m, g)
+    assert energy(x, v2) == pytest.approx(energy(p, v0), abs=1e-12)
+    assert removed == pytest.approx(energy(x, v) - energy(p, v0))
+    np.testing.assert_array_equal(v2[1:], v[1:])  # balls the contact phase did not move keep theirs
+    assert np.allclose(np.cross(v2[0], v[0]), 0) and v2[0] @ v[0] > 0  # same direction, slower
+    # a gain larger than the moved balls' kinetic energy: they stop, the rest of the gain stays
+    x[0, 2] += 1.0
+    v3, removed = cap_energy(p, v0, x, v, x1, m, g)
+    assert (v3[0] == 0).all() and removed == pytest.approx(0.5 * m[0] * 0.81)
+    np.testing.assert_array_equal(v3[1:], v[1:])
+    # no gain: nothing changes
+    v4, removed = cap_energy(p, v0, x1, v0 * 0.5, x1, m, g)
+    assert removed == 0.0 and (v4 == v0 * 0.5).all()

@@ -69,7 +69,13 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    ``max_outer`` rounds). Balls that cannot be separated return to their start positions
    (``stats["reverted"]``), which were overlap-free, so the step always ends with no overlap
    beyond tolerance as long as it started without one.
-6. ``to_device``: positions and velocities back.
+6. ``to_device``: positions and velocities back; then the energy cap (``GranularParams.energy_cap``,
+   :func:`cap_energy`, timed as ``resolve``): where the step raised kinetic plus gravitational
+   energy (the contact phase pushing up balls the SPH motion had pressed together: a few 1e-4
+   J/kg in some frames of a settling 1:10 cube pile, in 28 of 60 frames of one run) the gain is
+   taken from the kinetic energy of the balls the contact phase or the walls moved, one factor on
+   their velocities (``stats["energy_removed"]`` [J]). It removes what those balls' kinetic energy
+   can pay; a resting ball lifted by a push keeps the potential energy it gained.
 
 Per-phase wall times accumulate in :attr:`GranularSolver.timers` (:class:`PhaseTimers`).
 
@@ -146,6 +152,9 @@ class GranularParams:
         resting_factor: resting-contact threshold of the contact solve: a contact (ball-ball, or a
             ball and a wall) approaching slower than ``resting_factor |a| dt`` gets restitution 0,
             ``a`` the ball's SPH-plus-gravity acceleration (module docstring).
+        energy_cap: a step never raises kinetic plus gravitational energy where it can help it:
+            a gain is taken from the kinetic energy of the balls the contact phase moved (module
+            docstring, phase 6).
     """
 
     restitution: float = 0.3
@@ -162,6 +171,7 @@ class GranularParams:
     gap: float = 1e-4
     relaxation: float = 1.0
     resting_factor: float = 2.0
+    energy_cap: bool = True
 
     def __post_init__(self):
         if self.contacts not in ("diagram", "grid"):
@@ -757,6 +767,7 @@ class GranularSolver:
             return {}
         with T("to_host"):
             p = state.positions.numpy().astype(np.float64)
+            v0 = state.velocities.numpy().astype(np.float64)
             r, m = self._host_radii_masses(state)
             p_dev = wp.clone(state.positions)
         sub = dt / gp.sph_substeps
@@ -847,6 +858,13 @@ class GranularSolver:
             with T("to_device"):
                 state.positions.assign(x.astype(np.float32))
                 state.velocities.assign(v.astype(np.float32))
+        removed = 0.0
+        if gp.energy_cap:
+            with T("resolve"):
+                v, removed = cap_energy(p, v0, x, v, x1, m, g)
+            if removed > 0.0:
+                with T("to_device"):
+                    state.velocities.assign(v.astype(np.float32))
         self.last_stats = {
             "contacts": contacts,
             "iterations": iters,
@@ -856,8 +874,34 @@ class GranularSolver:
             "reverted": reverted,
             "diagram": mode,
             "pairs": int(len(pairs)),
+            "energy_removed": removed,
         }
         return self.last_stats
+
+
+def cap_energy(p, v0, x, v, x1, m, g):
+    """Phase 6 of the step: no gain of kinetic plus gravitational energy the step can take back.
+
+    ``E = sum m (|v|^2 / 2 - g . x)`` before the step (positions ``p``, velocities ``v0``) and after
+    it (``x``, ``v``). The SPH substeps never raised it in the scenes (measured); the contact phase
+    can, where it pushes balls up that the SPH motion had pressed together (a few 1e-4 J/kg per
+    frame in a settling 1:10 pile). A gain is taken from the kinetic energy of the balls the
+    contact phase or the walls moved (final position != the SPH position ``x1``): their velocities
+    are scaled by one factor, down to zero at most, so the gain left is what their kinetic energy
+    cannot pay (a resting ball lifted). Arrays: (n, 3) [m], [m/s]; ``m`` (n,) [kg]; ``g`` (3,)
+    [m/s^2]. Returns (velocities, energy removed [J])."""
+    e0 = float((m * (0.5 * np.einsum("ij,ij->i", v0, v0) - p @ g)).sum())
+    e1 = float((m * (0.5 * np.einsum("ij,ij->i", v, v) - x @ g)).sum())
+    gain = e1 - e0
+    if not gain > 0.0:
+        return v, 0.0
+    moved = (x != x1).any(axis=1)
+    k = float(0.5 * (m[moved] * np.einsum("ij,ij->i", v[moved], v[moved])).sum())
+    if not k > 0.0:
+        return v, 0.0
+    v = v.copy()
+    v[moved] *= np.sqrt(max(k - gain, 0.0) / k)
+    return v, min(gain, k)
 
 
 def _pair_keys(pairs, n):
