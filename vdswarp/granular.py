@@ -756,7 +756,8 @@ class GranularSolver:
 
         Returns:
             Step statistics: ``contacts``, ``iterations``, ``max_overlap`` [m] (float32
-            positions, candidate pairs), ``missed_pairs``, ``reverted``, ``diagram`` mode.
+            positions, candidate pairs), ``missed_pairs``, ``reverted``, ``diagram`` mode,
+            ``energy_removed`` [J] (the energy cap).
         """
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
@@ -767,7 +768,7 @@ class GranularSolver:
             return {}
         with T("to_host"):
             p = state.positions.numpy().astype(np.float64)
-            v0 = state.velocities.numpy().astype(np.float64)
+            v0 = state.velocities.numpy().astype(np.float64) if gp.energy_cap else None
             r, m = self._host_radii_masses(state)
             p_dev = wp.clone(state.positions)
         sub = dt / gp.sph_substeps

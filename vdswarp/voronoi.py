@@ -1026,9 +1026,9 @@ class _HullVertices:
         rows = rows[(cnt >= _HULL_MIN) & (cnt <= _HULL_MAX)]
         if len(rows) == 0:
             return
-        cnt, balls = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, _HULL_MAX)
+        cnt, balls = b.tangent_sets(table.p[rows], table.t[rows], _HULL_TOL, _HULL_MAX)  # (same counts)
         n = b.n
-        for k in np.nonzero((cnt >= _HULL_MIN) & (cnt <= _HULL_MAX))[0]:
+        for k in range(len(rows)):
             row = int(rows[k])
             q = table.quads[row]
             G = np.union1d(balls[k, : cnt[k]], q)
@@ -1053,12 +1053,14 @@ class _HullVertices:
             tri = np.stack([np.delete(q, s_, axis=0) for s_ in range(4)])
             table.queued[row] |= ~_in_sorted(fk, _triple_key(tri, n))
 
-    def finish(self, table: _VertexTable) -> None:
-        """Rows of one generator set are one vertex, with every generator (see :func:`_assemble`)."""
-        if self.rows:
-            table.hull_groups = (np.asarray(self.rows, np.int64), np.asarray(self.reps, np.int64))
-            table.extra_gens = (np.concatenate([np.full(len(G), r_, np.int64) for r_, G in self.gens]),
-                                np.concatenate([G for _, G in self.gens]))
+    def groups(self):
+        """For :func:`_assemble`: None, or ((rows, their merged row), (row, generator) of every
+        generator of each hull vertex): rows of one generator set are one vertex."""
+        if not self.rows:
+            return None
+        return ((np.asarray(self.rows, np.int64), np.asarray(self.reps, np.int64)),
+                (np.concatenate([np.full(len(G), r_, np.int64) for r_, G in self.gens]),
+                 np.concatenate([G for _, G in self.gens])))
 
 
 def _trace_all(
@@ -1220,8 +1222,8 @@ def _trace_all(
         ke = edge_rec[0]
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
-    hulls.finish(table)
-    return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort)
+    return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort,
+                     hulls=hulls.groups())
 
 
 def _report_progress(b: _Builder, rounds: int, nv: int, t_start: float) -> None:
@@ -1428,14 +1430,14 @@ def _join_groups(gid: np.ndarray, rows: np.ndarray, reps: np.ndarray) -> np.ndar
             return lab
 
 
-def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=True) -> Diagram:
+def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=True, hulls=None) -> Diagram:
     """The diagram from the traced table. With ``sort=False`` (when :func:`_unpermute` follows,
-    which sorts and deduplicates anyway) vertices stay in table order and duplicate edges remain."""
+    which sorts and deduplicates anyway) vertices stay in table order and duplicate edges remain.
+    ``hulls``: :meth:`_HullVertices.groups`."""
     n = b.n
     gid = _merge_degenerate(table, n, max(b.rmax, 1e-3 * b.grid.spacing))
-    groups = getattr(table, "hull_groups", None)
-    if groups is not None:  # rows of one hull vertex's generator set (_HullVertices) are one vertex
-        gid = _join_groups(gid, *groups)
+    if hulls is not None:  # rows of one hull vertex's generator set (_HullVertices) are one vertex
+        gid = _join_groups(gid, *hulls[0])
     if (gid == np.arange(len(gid))).all():
         reps, vid = gid, gid
     else:
@@ -1444,10 +1446,9 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     # generators of each merged vertex
     gv = np.repeat(vid, 4)
     gb = table.quads.ravel()
-    extra = getattr(table, "extra_gens", None)
-    if extra is not None:  # every generator of the hull vertices (_HullVertices)
-        gv = np.concatenate([gv, vid[extra[0]]])
-        gb = np.concatenate([gb, extra[1]])
+    if hulls is not None:  # every generator of the hull vertices (_HullVertices)
+        gv = np.concatenate([gv, vid[hulls[1][0]]])
+        gb = np.concatenate([gb, hulls[1][1]])
     key = _unique_sorted(gv * max(n, 1) + gb)
     gv_u = key // max(n, 1)
     gb_u = key % max(n, 1)
