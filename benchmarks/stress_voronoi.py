@@ -91,6 +91,15 @@ def make(regime, rng, n):
         m = max(n - len(g), 0)
         top = np.column_stack([rng.uniform(0, 2.2 * k, (m, 2)), rng.uniform(3.0, 3.0 + m / k, m)])
         return np.vstack([bed, top]), np.r_[rb, rng.uniform(0.5, 1.0, m)]
+    if regime == "far_clusters":
+        # two dense clumps 1e3..1e5 x their ball size apart: the spheres spanning them are
+        # 1e4..1e6 and nearly flat against a clump (thin triangles of centres)
+        k = max(n * 3 // 5, 1)
+        d = rng.normal(size=3)
+        d *= 10.0 ** rng.uniform(3, 5) / np.linalg.norm(d)
+        c = np.vstack([rng.uniform(0, (k / 1.1) ** (1 / 3), (k, 3)),
+                       rng.uniform(0, ((n - k) / 1.1) ** (1 / 3), (n - k, 3)) + d])
+        return c, rng.uniform(0.5, 1.5, n)
     if regime == "touching":
         c, r = [np.zeros(3)], [1.0]
         while len(c) < n:
@@ -115,7 +124,8 @@ def make(regime, rng, n):
 
 
 REGIMES = ["cluster", "ratio50", "scale_small", "scale_big", "offset", "near_dup", "line", "two_scales",
-           "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8", "bed"]
+           "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8", "bed",
+           "far_clusters"]
 
 
 def lost_pairs(d, q):

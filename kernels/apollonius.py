@@ -64,6 +64,10 @@ class Trisector:
     at: wp.float64  # ellipse: half range of t
     mu_ax: wp.float64  # ellipse: half range of mu
     kind: int
+    pb: wp.vec3d  # centres and radii of the triple's second and third balls (the first is the
+    pc: wp.vec3d  # caller's A): the base of a cut with a fourth ball (:func:`tangent_to_fourth`)
+    rb: wp.float64
+    rc: wp.float64
 
 
 @wp.struct
@@ -112,24 +116,62 @@ def make_trisector(
     CC = wp.dot(Cp, Cp)
     BC = wp.dot(Bp, Cp)
     tri.scale = wp.sqrt(wp.max(BB, CC)) + ra + rb + rc
+    tri.pb = B
+    tri.pc = C
+    tri.rb = rb
+    tri.rc = rc
     if nn <= wp.float64(1.0e-24) * BB * CC:
         return tri
-    hB = half * (BB - rb * rb + ra * ra)
-    hC = half * (CC - rc * rc + ra * ra)
-    dB = rb - ra
-    dC = rc - ra
+    tri.nh = n / wp.sqrt(nn)
+    # the in-plane solve from the corner of the largest angle: from a corner of a thin triangle
+    # (B and C close together, A far away: two clusters of balls) the two sides are nearly
+    # parallel and the solve loses ~(|AB| / |BC|)^2 in precision (a sphere of 1e4 tangent to
+    # three balls 1e4 apart lost 5 digits and traces missed balls). The curve does not depend on
+    # the corner (o, q1, nh are geometric; the cyclic order keeps the normal's sign)
+    X = A
+    rx = ra
+    Y = B
+    ry = rb
+    Z = C
+    rz = rc
+    BCv = C - B
+    DD = wp.dot(BCv, BCv)
+    if wp.float64(16.0) * DD < wp.max(BB, CC):
+        if BB >= CC:  # the angle at C is the largest: (C, A, B)
+            X = C
+            rx = rc
+            Y = A
+            ry = ra
+            Z = B
+            rz = rb
+        else:  # at B: (B, C, A)
+            X = B
+            rx = rb
+            Y = C
+            ry = rc
+            Z = A
+            rz = ra
+        Bp = Y - X
+        Cp = Z - X
+        nn = wp.dot(wp.cross(Bp, Cp), wp.cross(Bp, Cp))
+        BB = wp.dot(Bp, Bp)
+        CC = wp.dot(Cp, Cp)
+        BC = wp.dot(Bp, Cp)
+    hB = half * (BB - ry * ry + rx * rx)
+    hC = half * (CC - rz * rz + rx * rx)
+    dB = ry - rx
+    dC = rz - rx
     x0 = (CC * hB - BC * hC) / nn
     y0 = (BB * hC - BC * hB) / nn
     x1 = -(CC * dB - BC * dC) / nn
     y1 = -(BB * dC - BC * dB) / nn
     q0 = x0 * Bp + y0 * Cp
     q1 = x1 * Bp + y1 * Cp
-    tri.o = A + q0
+    tri.o = X + q0
     tri.q1 = q1
-    tri.nh = n / wp.sqrt(nn)
     alpha = one - wp.dot(q1, q1)
-    beta = ra - wp.dot(q0, q1)
-    gamma = ra * ra - wp.dot(q0, q0)
+    beta = rx - wp.dot(q0, q1)
+    gamma = rx * rx - wp.dot(q0, q0)
     tri.alpha = alpha
     tri.beta = beta
     tri.gamma = gamma
@@ -319,12 +361,33 @@ def trisector_cut(
 def tangent_to_fourth(
     tri: Trisector, A: wp.vec3d, ra: wp.float64, E: wp.vec3d, re: wp.float64
 ) -> wp.vec4d:
-    """Tangent spheres of the trisector's three balls and ball (E, re): (t1, mu1, t2, mu2)."""
+    """Tangent spheres of the trisector's three balls and ball (E, re): (t1, mu1, t2, mu2).
+
+    The cut is the difference of the tangency equations of E and one ball X of the three: A
+    unless another one is much nearer to E (from a far X the equation is a small difference of
+    large terms: two clusters of balls)."""
+    X = A
+    rx = ra
     Ep = E - A
     EE = wp.dot(Ep, Ep)
-    hE = wp.float64(0.5) * (EE - re * re + ra * ra)
-    dE = re - ra
-    q0 = tri.o - A
+    Eb = E - tri.pb
+    Ec = E - tri.pc
+    Ebb = wp.dot(Eb, Eb)
+    Ecc = wp.dot(Ec, Ec)
+    if wp.float64(16.0) * wp.min(Ebb, Ecc) < EE:
+        if Ebb <= Ecc:
+            X = tri.pb
+            rx = tri.rb
+            Ep = Eb
+            EE = Ebb
+        else:
+            X = tri.pc
+            rx = tri.rc
+            Ep = Ec
+            EE = Ecc
+    hE = wp.float64(0.5) * (EE - re * re + rx * rx)
+    dE = re - rx
+    q0 = tri.o - X
     m0 = hE - wp.dot(Ep, q0)
     m1 = dE + wp.dot(Ep, tri.q1)
     k = wp.dot(Ep, tri.nh)
@@ -2005,6 +2068,70 @@ def sort4(q: wp.vec4i) -> wp.vec4i:
     return wp.vec4i(a, b, c, d)
 
 
+@wp.func
+def tangency_residual(centers: wp.array(dtype=wp.vec3d), radii: wp.array(dtype=wp.float64), q: wp.vec4i,
+                      p: wp.vec3d, t: wp.float64) -> wp.float64:
+    """Largest |d(p, ball) - t| over the four balls of q."""
+    res = wp.float64(0.0)
+    for k in range(4):
+        res = wp.max(res, wp.abs(wp.length(p - centers[q[k]]) - radii[q[k]] - t))
+    return res
+
+
+@wp.func
+def polish_vertex(centers: wp.array(dtype=wp.vec3d), radii: wp.array(dtype=wp.float64), q: wp.vec4i,
+                  p: wp.vec3d, t: wp.float64, reach: wp.float64) -> wp.vec4d:
+    """Newton steps on the four tangency equations ``|p - c_k| - r_k - t = 0`` of quadruple q
+    from the sphere (p, t); returns the iterate (p, t) of smallest largest residual among 8
+    steps, within ``reach`` (|dp| + |dt|) of the start.
+
+    A trisector solve can lose digits that the problem itself does not: a sphere ~1e5 x the size
+    of three close balls, tangent to a fourth one far away (two clusters 1e4 apart), came out with
+    residuals 2e-4 and 36 off in t, where the equations fix it to ~1e-6 (traced from there, edges
+    missed balls and a whole cluster got spheres that were not empty). The equations in (p, t)
+    are evaluated to round-off whatever the system. The residual is not monotone on the way (the
+    system is ill-conditioned there: the first step raised it 0.0002 -> 0.003 and the second
+    brought it to 2e-10), so the best iterate is kept, not the last."""
+    c0 = centers[q[0]]
+    c1 = centers[q[1]]
+    c2 = centers[q[2]]
+    c3 = centers[q[3]]
+    r0 = radii[q[0]]
+    r1 = radii[q[1]]
+    r2 = radii[q[2]]
+    r3 = radii[q[3]]
+    zero = wp.float64(0.0)
+    best = tangency_residual(centers, radii, q, p, t)
+    bp = p
+    bt = t
+    x = p
+    y = t
+    for _ in range(8):
+        d0 = wp.length(x - c0)
+        d1 = wp.length(x - c1)
+        d2 = wp.length(x - c2)
+        d3 = wp.length(x - c3)
+        if d0 == zero or d1 == zero or d2 == zero or d3 == zero:
+            break
+        u0 = (x - c0) / d0
+        f0 = d0 - r0 - y
+        # F_k + u_k . dx - dy = 0: dy = F_0 + u_0 . dx, (u_0 - u_k) . dx = F_k - F_0
+        m = wp.matrix_from_rows(u0 - (x - c1) / d1, u0 - (x - c2) / d2, u0 - (x - c3) / d3)
+        if wp.determinant(m) == zero:
+            break
+        dx = wp.inverse(m) * wp.vec3d((d1 - r1 - y) - f0, (d2 - r2 - y) - f0, (d3 - r3 - y) - f0)
+        x = x + dx
+        y = y + f0 + wp.dot(u0, dx)
+        if not (wp.length(x - p) + wp.abs(y - t) <= reach):
+            break  # (also NaN)
+        res = tangency_residual(centers, radii, q, x, y)
+        if res < best:
+            best = res
+            bp = x
+            bt = y
+    return wp.vec4d(bp[0], bp[1], bp[2], bt)
+
+
 @wp.kernel
 def canonicalize_vertices(
     centers: wp.array(dtype=wp.vec3d),
@@ -2096,9 +2223,7 @@ def canonicalize_vertices(
         rmin4 = wp.min(wp.min(radii[q[0]], radii[q[1]]), wp.min(radii[q[2]], radii[q[3]]))
         if not root_admissible(tri, tt, rmin4):
             continue
-        res = wp.float64(0.0)
-        for k in range(4):
-            res = wp.max(res, wp.abs(wp.length(pq - centers[q[k]]) - radii[q[k]] - tt))
+        res = tangency_residual(centers, radii, q, pq, tt)
         if res > wp.float64(1.0e-7) * (tri.scale + wp.abs(tt)):
             continue
         # keep the first system whose tangency residual is at round-off (1e-12), else the
@@ -2115,6 +2240,16 @@ def canonicalize_vertices(
             root_out[i] = rt
         if best_res <= wp.float64(1.0e-12) * (tri.scale + wp.abs(tt)):
             break  # a residual at round-off already (most vertices): this system is kept
+    tb = t_out[i]
+    qs = wp.float64(0.0)  # the quadruple's size
+    for k in range(4):
+        qs = wp.max(qs, wp.length(centers[q[k]] - centers[q[0]]) + radii[q[k]])
+    if best_res > wp.float64(1.0e-12) * (qs + wp.abs(tb)):
+        # no system reached round-off (or none was accepted: the traced sphere is kept): polish
+        # on the tangency equations themselves
+        pv = polish_vertex(centers, radii, q, p_out[i], tb, wp.float64(1.0e-3) * (qs + wp.abs(tb)))
+        p_out[i] = wp.vec3d(pv[0], pv[1], pv[2])
+        t_out[i] = pv[3]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -301,6 +301,31 @@ def test_one_ball_far_away():
     assert _four_edge_ends(voronoi.build(c, r))
 
 
+@pytest.mark.parametrize("n_a, n_b, seed, offset", [(30, 20, 0, 1e4), (20, 14, 1, 1e4), (20, 14, 1, 3e4),
+                                                   (20, 14, 3, 3e4)])
+def test_two_far_clusters(n_a, n_b, seed, offset):
+    """Two dense clumps of overlapping balls 1e4..3e4 x their size apart (each set failed before:
+    the spheres spanning the clumps, 1e4-1e5 across, were solved from the corner of a thin
+    triangle of centres and 5 digits were lost; traces then missed balls, and up to 4,000 vertex
+    spheres were not empty, inside a clump too). Brute force: every vertex empty and tangent;
+    each clump's own small vertices are those of the clump built alone."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, (n_a / 1.1) ** (1 / 3), (n_a, 3))
+    b = rng.uniform(0, (n_b / 1.1) ** (1 / 3), (n_b, 3))
+    r = rng.uniform(0.5, 1.5, n_a + n_b)
+    u = rng.normal(size=3)
+    c = np.concatenate([a, b + offset * u / np.linalg.norm(u)])
+    d = voronoi.build(c, r)
+    assert _empty_and_tangent(d, c, r)
+    assert _four_edge_ends(d)
+    for part in (np.arange(n_a), np.arange(n_a, n_a + n_b)):
+        alone = voronoi.build(c[part], r[part])
+        small = alone.vertex_radii < 100.0
+        want = {tuple(q) for q in part[alone.vertex_balls[small]]}
+        mine = np.isin(d.vertex_balls, part).all(axis=1) & (d.vertex_radii < 100.0)
+        assert {tuple(q) for q in d.vertex_balls[mine]} == want
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")
