@@ -20,13 +20,15 @@ atomically at the end (nothing on an error); a missing output folder is an error
 Bad flags are one-line errors naming the flag (exit 2). Progress (frame, T, Z, ball-steps/s, ETA)
 goes to stderr: one updating line on a terminal, else about ten full lines; none with ``--quiet``.
 
-Run: ``python scenes/dam_break.py --device cpu --resolution 8 --num-frames 40 --front-csv front.csv``.
+Run: ``python scenes/dam_break.py --device cpu --resolution 8 --num-frames 40 --front-csv front.csv``
+(or ``vdswarp run dam_break ...`` / ``vdswarp run scenes/dam_break.py ...`` from a checkout: an SPH
+scene, ``SCENE_KIND = "sph"``, with these flags, not the granular scenes' ones). SIGTERM is handled
+like Ctrl-C (nothing left behind; exit 143).
 """
 
 from __future__ import annotations
 
 import math
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -37,15 +39,19 @@ from vdswarp._progress import CountLines
 from vdswarp.io import atomic_path, atomic_write, check_output_path
 from vdswarp.scenes._common import (
     SceneArgumentParser,
+    interrupted_exit,
     nonnegative_int,
     positive_float,
     positive_int,
+    terminate_as_interrupt,
 )
 from vdswarp.scenes._shapes import box_mesh
 from vdswarp.sph import WATER, SPHModel, SPHSolver, lattice_block
 from vdswarp.usd import SUFFIXES as USD_SUFFIXES
 
 G = 9.81
+#: ``vdswarp run`` runs this script's own ``main`` (an SPH scene, not a granular one)
+SCENE_KIND = "sph"
 
 
 def build(
@@ -137,8 +143,7 @@ def validate(args) -> str | None:
 def _discard(writer) -> None:
     """Drop an unfinished USD output (streams and parts folder); the output file is never touched."""
     if writer is not None and not writer.closed:
-        writer.abort()
-        shutil.rmtree(writer.parts, ignore_errors=True)
+        writer.discard()
 
 
 def run(args) -> dict:
@@ -228,8 +233,8 @@ def run(args) -> dict:
     return {"T": T, "Z": Z, "model": model, "state": state, "output": out}
 
 
-def build_parser() -> SceneArgumentParser:
-    p = SceneArgumentParser(prog="dam_break", description=__doc__.split("\n")[0])
+def build_parser(prog: str = "dam_break") -> SceneArgumentParser:
+    p = SceneArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--device", default=None, help="Warp device (cpu, cuda:0; default: CUDA if present)")
     p.add_argument("--num-frames", type=positive_int, default=60, help="frames to simulate (default 60)")
     p.add_argument("--frame-dt", type=positive_float, default=0.005, help="seconds per frame (default 0.005)")
@@ -243,19 +248,19 @@ def build_parser() -> SceneArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv=None, *, prog: str | None = None) -> int:
+    args = build_parser(prog or "dam_break").parse_args(argv)
     try:
-        res = run(args)
+        with terminate_as_interrupt():
+            res = run(args)
     except ValueError as e:
         print(f"dam_break: error: {e}", file=sys.stderr)
         return 2
     except AssertionError as e:
         print(f"dam_break: error: invariant violated: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("dam_break: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        return interrupted_exit("dam_break", e)
     if not args.quiet:
         wrote = f", wrote {res['output']} ({len(res['T'])} frames)" if res["output"] else ""
         print(f"final T = {res['T'][-1]:.2f}, Z = {res['Z'][-1]:.2f}{wrote}", file=sys.stderr)

@@ -255,3 +255,19 @@ def test_edges_flag_writes_the_diagram_and_leaves_the_run_unchanged(tmp_path):
     _, counts, pts = voronoi.build(x, r_true).edge_curves()
     assert list(bc.GetCurveVertexCountsAttr().Get(2)) == list(counts) and len(counts) > 0
     np.testing.assert_allclose(np.array(bc.GetPointsAttr().Get(2)), pts, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+@pytest.mark.parametrize(("balls", "ratio"), [(1, 1.0), (5, 2.0), (10, 2.0)])
+def test_scenes_place_a_few_balls(name, balls, ratio, tmp_path):
+    # the start block's height grew with the count, so a few balls got a block thinner than one
+    # ball: cup --balls 5 placed 0, --balls 10 placed 6, cylinder --ratio 1 --balls 1 failed
+    import importlib
+
+    mod = importlib.import_module(f"vdswarp.scenes.{name}")
+    args = _args(mod, tmp_path, name, frames=1)
+    args.balls, args.ratio = balls, ratio
+    scene = mod.build(args)
+    x = scene.state.positions.numpy().astype(np.float64)
+    r = scene.state.radii.numpy().astype(np.float64)
+    assert len(r) == balls and scene.inside(x, r).all()

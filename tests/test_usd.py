@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
@@ -152,3 +156,67 @@ def test_edge_curves_are_basis_curves_and_resume(tmp_path):
     with pytest.raises(ValueError, match="3k \\+ 1"):
         w.write_frame(0, xs[0], r, edges=(np.array([5]), np.zeros((5, 3))))
     w.abort()
+
+
+def test_resume_checks_the_run_and_never_pads_a_stream(tmp_path):
+    """A checkpoint's parts folder replaced by a newer run, or a stream shorter than recorded:
+    resume refused (truncate() used to pad it with NUL bytes: an unreadable USD, exit 0)."""
+    xs, r = _frames(4)
+    out = tmp_path / "a.usd"
+    w = UsdWriter(out, fps=30)
+    for k in range(3):
+        w.write_frame(k, xs[k], r)
+    meta = w.checkpoint()
+    w.abort()
+    points = out.with_name("a.usd.parts") / "points"
+    full = points.read_bytes()
+    points.write_bytes(full[: len(full) // 2])
+    with pytest.raises(ValueError, match="points holds .* fewer than the"):
+        UsdWriter.resume(meta)
+    assert points.read_bytes() == full[: len(full) // 2]  # untouched, not padded
+    points.write_bytes(full)
+    w = UsdWriter(out, fps=30)  # a newer run on the same output (it replaces the folder)
+    for k in range(4):
+        w.write_frame(k, xs[k], r)
+    w.abort()
+    with pytest.raises(ValueError, match="belongs to another run"):
+        UsdWriter.resume(meta)
+    # resumed under the output given now, whatever path the checkpoint recorded
+    w = UsdWriter(out, fps=30)
+    w.write_frame(0, xs[0], r)
+    meta = w.checkpoint() | {"path": str(tmp_path / "elsewhere" / "a.usd")}
+    w.abort()
+    w = UsdWriter.resume(meta, out)
+    w.write_frame(1, xs[1], r)
+    w.close()
+    st = Usd.Stage.Open(str(out))
+    assert UsdGeom.Points(st.GetPrimAtPath("/World/balls")).GetPointsAttr().GetTimeSamples() == [0.0, 1.0]
+
+
+def test_second_writer_on_a_live_output_refuses(tmp_path):
+    out = tmp_path / "o.usd"
+    x, r = np.zeros((2, 3)), np.ones(2)
+    w = UsdWriter(out, fps=30.0)
+    w.write_frame(0, x, r)
+    with pytest.raises(ValueError, match=f"in use by another running writer \\(pid {os.getpid()}\\)"):
+        UsdWriter(out, fps=30.0)
+    w.write_frame(1, x, r)  # the first one's streams are intact
+    w.close()
+    st = Usd.Stage.Open(str(out))
+    assert UsdGeom.Points(st.GetPrimAtPath("/World/balls")).GetPointsAttr().GetTimeSamples() == [0.0, 1.0]
+    # another process: refused while it lives, replaced once it is dead (SIGKILL: no cleanup)
+    code = (f"from vdswarp.usd import UsdWriter; w = UsdWriter({str(out)!r}, fps=30.0); "
+            "print('ready', flush=True); input()")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        with pytest.raises(ValueError, match=f"pid {proc.pid}"):
+            UsdWriter(out, fps=30.0)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    w = UsdWriter(out, fps=30.0)
+    w.write_frame(0, x, r)
+    w.close()
+    assert not (tmp_path / "o.usd.parts").exists()

@@ -1,18 +1,25 @@
 """``vdswarp run [SCENE] [scene flags]``: run a granular scene (default: the cup, the main job).
 
-SCENE is a packaged scene name (``cup``, ``plane``, ``cube``, ``cylinder``, ``bunny``), a path
-``scenes/NAME.py`` (a repository script whose stem names a packaged scene runs that scene; any
-other ``.py`` file is loaded and must define ``add_arguments(parser)`` and ``build(args) -> Scene``),
-or nothing (the cup). The scene's flags follow; ``vdswarp run SCENE --help`` lists them.
+SCENE is a packaged scene name (``cup``, ``plane``, ``cube``, ``cylinder``, ``bunny``), ``dam_break``
+(the SPH dam break, ``scenes/dam_break.py`` of a checkout, with its own flags), a path to a ``.py``
+file, or nothing (the cup). A file is always loaded as that file: the repository's ``scenes/NAME.py``
+wrappers import their packaged scene's ``main``, any other file must define ``add_arguments(parser)``
+and ``build(args) -> Scene``. The scene's flags follow; ``vdswarp run SCENE --help`` lists them.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 from pathlib import Path
 
 from .cli import UserError
+
+#: scripts of the repository's scenes/ folder that are no granular scene: they define
+#: ``SCENE_KIND = "sph"`` and their own ``main(argv, *, prog=None)``
+SCRIPTS = ("dam_break",)
+REPO_SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
 def add_parser(sub) -> None:
@@ -27,44 +34,85 @@ def add_parser(sub) -> None:
     p.set_defaults(func=_run)
 
 
+def _load_file(path: Path, spec: str):
+    """Execute a scene file as a module registered in ``sys.modules`` (dataclasses and
+    ``from __future__ import annotations`` look their module up there); removed again on failure."""
+    name = f"vdswarp_user_scene_{abs(hash(str(path.resolve())))}_{path.stem}"
+    s = importlib.util.spec_from_file_location(name, path)
+    if s is None or s.loader is None:
+        raise UserError(f"scene file {spec!r} cannot be loaded as a Python module")
+    mod = importlib.util.module_from_spec(s)
+    sys.modules[name] = mod
+    try:
+        s.loader.exec_module(mod)
+    except SyntaxError as e:
+        sys.modules.pop(name, None)
+        raise UserError(f"scene file {spec}: syntax error at line {e.lineno}: {e.msg}") from None
+    except (Exception, SystemExit) as e:  # noqa: BLE001 (the user's module: one line, not a traceback)
+        sys.modules.pop(name, None)
+        raise UserError(f"scene file {spec} failed to load: {type(e).__name__}: {e}") from None
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    return mod
+
+
 def resolve_scene(spec: str | None):
     """The scene module for ``spec`` (None: the default cup); raises UserError if unknown."""
     from .scenes import DEFAULT, SCENES
 
     if spec is None:
         return importlib.import_module(f"vdswarp.scenes.{DEFAULT}")
-    path = Path(spec)
     if spec.endswith(".py"):
+        path = Path(spec)
         if not path.is_file():
             raise UserError(f"scene file {spec!r} not found (packaged scenes: {', '.join(SCENES)})")
-        if path.stem in SCENES:
-            return importlib.import_module(f"vdswarp.scenes.{path.stem}")
-        s = importlib.util.spec_from_file_location(f"vdswarp_user_scene_{path.stem}", path)
-        mod = importlib.util.module_from_spec(s)
-        s.loader.exec_module(mod)
-        if not (hasattr(mod, "add_arguments") and hasattr(mod, "build")):
-            raise UserError(f"{spec}: a scene file must define add_arguments(parser) and build(args)")
-        return mod
+        return _load_file(path, spec)
     if spec in SCENES:
         return importlib.import_module(f"vdswarp.scenes.{spec}")
-    raise UserError(f"unknown scene {spec!r} (packaged scenes: {', '.join(SCENES)}, or a path to NAME.py)")
+    if spec in SCRIPTS:
+        path = REPO_SCENES / f"{spec}.py"
+        if not path.is_file():
+            raise UserError(f"{spec} is an SPH scene of the repository, not installed with the package: "
+                            f"run python scenes/{spec}.py in a vdswarp checkout")
+        return _load_file(path, spec)
+    names = ", ".join(SCENES + SCRIPTS)
+    raise UserError(f"unknown scene {spec!r} (packaged scenes: {names}, or a path to NAME.py)")
+
+
+def _scene_entry(mod, spec: str | None):
+    """(main, build) of a granular scene module, or (main, None) of a script with its own main."""
+    from .scenes._common import scene_main
+
+    main = getattr(mod, "main", None)
+    if getattr(mod, "SCENE_KIND", "granular") != "granular":
+        if not callable(main):
+            raise UserError(f"{spec}: a {mod.SCENE_KIND} scene script must define main(argv)")
+        return main, None
+    add, build = getattr(mod, "add_arguments", None), getattr(mod, "build", None)
+    if callable(add) and callable(build):
+        if hasattr(main, "make_parser") and getattr(main, "build", None) is build:
+            return main, build  # a packaged scene module
+        name = Path(spec).stem if spec else "scene"
+        return scene_main(name, getattr(mod, "DESCRIPTION", name), add, build), build
+    if hasattr(main, "make_parser") and callable(getattr(main, "build", None)):
+        return main, main.build  # a wrapper importing a packaged scene's main (scenes/NAME.py)
+    raise UserError(f"{spec}: a scene file must define add_arguments(parser) and build(args)")
 
 
 def _run(args) -> int:
-    from .scenes._common import scene_main
+    from .scenes._common import run_scene, terminate_as_interrupt
 
     argv = list(args.argv)
     spec = None
     if argv and not argv[0].startswith("-"):
         spec = argv.pop(0)
-    mod = resolve_scene(spec)
-    main = getattr(mod, "main", None)
-    if main is None or not hasattr(main, "make_parser"):
-        name = Path(spec).stem if spec else "scene"
-        main = scene_main(name, getattr(mod, "DESCRIPTION", name), mod.add_arguments, mod.build)
-    parser = main.make_parser(prog=f"vdswarp run {spec or ''}".strip())
-    sargs = parser.parse_args(argv)
-    from .scenes._common import run_scene
-
-    run_scene(mod.build, sargs, main.scene_name)
+    prog = f"vdswarp run {spec or ''}".strip()
+    with terminate_as_interrupt():
+        mod = resolve_scene(spec)
+        main, build = _scene_entry(mod, spec)
+        if build is None:  # a script with its own flags and outputs (the SPH dam break)
+            return int(main(argv, prog=prog) or 0)
+        sargs = main.make_parser(prog=prog).parse_args(argv)
+        run_scene(build, sargs, main.scene_name)
     return 0

@@ -129,7 +129,7 @@ def run(args) -> int:
             _, counts, pts = d.edge_curves(max_radius=args.edge_radius)
             w.write_frame(0, d.centers, d.radii, edges=(counts, pts))
         except BaseException:
-            w.abort()
+            w.discard()  # nothing resumes it: no parts folder left behind
             raise
         w.close()
     if not args.quiet:

@@ -63,9 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # validation errors raised at the public API boundary
         print(f"vdswarp: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("vdswarp: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM while a scene runs (exit_code 143)
+        print(f"vdswarp: {'terminated' if hasattr(e, 'exit_code') else 'interrupted'}", file=sys.stderr)
+        return int(getattr(e, "exit_code", 130))
     return int(rc or 0)
 
 

@@ -23,24 +23,35 @@ start/end time codes = first/last frame written):
   time-sampled ``points`` [m], ``curveVertexCounts`` and ``extent``, and one constant width: the
   edges of each frame's Voronoi diagram (:meth:`vdswarp.voronoi.Diagram.edge_curves`).
 
-The parts folder is replaced when it holds only a previous run's streams (an interrupted run);
-anything else there is an error, never deleted. A writer can be checkpointed
-(:meth:`UsdWriter.checkpoint` gives the stream sizes) and reopened
-with :meth:`UsdWriter.resume`, which truncates the streams to the checkpoint, so a resumed run
+The parts folder is created complete (a random run id in ``id``, a ``lock`` file) under a
+temporary name and renamed into place. A live writer holds an exclusive ``flock`` on ``lock`` (released
+by :meth:`~UsdWriter.close`, :meth:`~UsdWriter.abort` or the death of its process): a second writer on
+the same output refuses to start instead of deleting the first one's streams. A folder that holds
+only an earlier, dead run's files is replaced; anything else there is an error, never deleted.
+A writer can be checkpointed (:meth:`UsdWriter.checkpoint` gives the run id and the stream sizes)
+and reopened with :meth:`UsdWriter.resume`, which checks that the folder is that run's and that no
+stream is shorter than the checkpoint records, then truncates the streams to it, so a resumed run
 writes the same file as an uninterrupted one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import shutil
+import uuid
 from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_path
+from .io import atomic_path, check_output_path
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no lock (two writers on one output are then the user's problem)
+    fcntl = None
 
 __all__ = ["UsdWriter", "SUFFIXES"]
 
@@ -111,43 +122,146 @@ class UsdWriter:
         self.kind = str(kind)  # what wrote the stage (customLayerData "vdswarp")
         self.root = root
         self.parts = self.path.with_name(self.path.name + ".parts")
+        self._lock_fd = None
         names = (self._STREAMS + (self._INST_STREAMS if self.instancer else ())
                  + (self._EXACT_STREAMS if self.exact else ()) + (self._EDGE_STREAMS if self.edges else ()))
+        self._files = {}
+        self.closed = False
         if _resume is None:
-            if self.parts.exists():
-                self._remove_stale_parts()
-            self.parts.mkdir()
+            self.run_id = uuid.uuid4().hex
+            self._create_parts()
             self.meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
             self.first_frame = None
             self.last_frame = None
-            self._files = {k: open(self.parts / k, "w", encoding="ascii") for k in names}
+            try:
+                self._files = {k: open(self.parts / k, "w", encoding="ascii") for k in names}
+            except BaseException:
+                self.discard()
+                raise
         else:
             meta = _resume
-            self.first_frame = meta["first_frame"]
-            self.last_frame = meta["last_frame"]
-            self._files = {}
-            for k in names:
-                f = open(self.parts / k, "r+", encoding="ascii")
-                f.truncate(int(meta["sizes"][k]))
-                f.seek(int(meta["sizes"][k]))
-                self._files[k] = f
-            self.meshes = {}
-            for name in meta["meshes"]:
-                with np.load(self.parts / f"mesh_{name}.npz") as z:
-                    self.meshes[name] = (z["vertices"], z["faces"])
-        self.closed = False
+            if not self.parts.is_dir():
+                raise ValueError(f"cannot resume USD output: {self.parts} is missing")
+            self._lock_fd = self._lock_existing()
+            try:
+                self.run_id = self._check_resumable(meta, names)
+                self.first_frame = meta["first_frame"]
+                self.last_frame = meta["last_frame"]
+                self.meshes = {}
+                for name in meta["meshes"]:
+                    with np.load(self.parts / f"mesh_{name}.npz") as z:
+                        self.meshes[name] = (z["vertices"], z["faces"])
+                for k in names:  # every stream is at least as long as recorded: truncation only cuts
+                    f = open(self.parts / k, "r+", encoding="ascii")
+                    self._files[k] = f
+                    f.truncate(int(meta["sizes"][k]))
+                    f.seek(int(meta["sizes"][k]))
+            except BaseException:
+                self.abort()
+                raise
+
+    # -- the parts folder ----------------------------------------------------------------------------
+    def _create_parts(self) -> None:
+        """Make the parts folder (id, locked lock file) under a temporary name and rename it into
+        place: another writer never sees it half made."""
+        check_output_path(self.path, "USD output")
+        if self.parts.exists() or self.parts.is_symlink():
+            self._remove_stale_parts()
+        # named before it exists: an interrupt right after the mkdir still removes it
+        tmp = self.parts.with_name(f".{self.parts.name}.{self.run_id[:12]}.tmp")
+        try:
+            os.mkdir(tmp)
+            (tmp / "id").write_text(self.run_id + "\n", encoding="ascii")
+            self._lock_fd = os.open(tmp / "lock", os.O_RDWR | os.O_CREAT, 0o666)
+            if fcntl is not None:
+                fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.write(self._lock_fd, f"{os.getpid()}\n".encode())
+            try:
+                os.rename(tmp, self.parts)
+            except OSError:  # another writer made it since the check
+                raise ValueError(self._busy_message("?")) from None
+        except BaseException:
+            self._release()
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    def _busy_message(self, pid) -> str:
+        return (f"{self.parts} is in use by another running writer (pid {pid}): wait for it to finish "
+                "or choose another output")
+
+    def _lock_existing(self) -> int | None:
+        """Lock ``parts/lock`` of an existing folder (made if missing); ValueError if a live writer
+        holds it. Returns the descriptor (None without fcntl)."""
+        if fcntl is None:
+            return None
+        fd = os.open(self.parts / "lock", os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
+            raise ValueError(self._busy_message(pid)) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return fd
+
+    def _release(self) -> None:
+        """Give up the lock (closing the descriptor releases the flock)."""
+        fd, self._lock_fd = getattr(self, "_lock_fd", None), None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def __del__(self):
+        self._release()
+
+    def _check_resumable(self, meta: dict, names) -> str:
+        """The run id, once the folder is shown to be the checkpoint's run with every stream at
+        least as long as it records; else ValueError (nothing is changed)."""
+        run_id = meta.get("id")
+        try:
+            on_disk = (self.parts / "id").read_text(encoding="ascii").strip()
+        except OSError:
+            on_disk = None
+        if not run_id or on_disk != run_id:
+            raise ValueError(f"cannot resume USD output: {self.parts} belongs to another run than the "
+                             "checkpoint (it was rewritten after it)")
+        for k in names:
+            want = int(meta["sizes"][k])
+            try:
+                have = (self.parts / k).stat().st_size
+            except OSError:
+                raise ValueError(f"cannot resume USD output: stream {self.parts / k} is missing") from None
+            if have < want:
+                raise ValueError(f"cannot resume USD output: stream {self.parts / k} holds {have} bytes, "
+                                 f"fewer than the {want} the checkpoint records")
+        for name in meta["meshes"]:
+            if not (self.parts / f"mesh_{name}.npz").is_file():
+                raise ValueError(f"cannot resume USD output: {self.parts / f'mesh_{name}.npz'} is missing")
+        return run_id
 
     def _remove_stale_parts(self) -> None:
-        """Remove the parts folder of an earlier (interrupted) run; refuse anything else."""
-        ours = set(self._STREAMS + self._INST_STREAMS + self._EXACT_STREAMS + self._EDGE_STREAMS)
-        entries = list(self.parts.iterdir()) if self.parts.is_dir() else None
-        if entries is None or any(
-            not e.is_file() or not (e.name in ours or (e.name.startswith("mesh_") and e.name.endswith(".npz")))
-            for e in entries
-        ):
+        """Remove the parts folder of an earlier (interrupted, dead) run; refuse anything else."""
+        ours = {*self._STREAMS, *self._INST_STREAMS, *self._EXACT_STREAMS, *self._EDGE_STREAMS, "id", "lock"}
+
+        def is_ours(e):
+            n = e.name
+            return n in ours or (n.startswith("mesh_") and n.endswith(".npz")) or (
+                n.startswith(".mesh_") and n.endswith(".tmp.npz"))  # a mesh being written when killed
+
+        entries = list(self.parts.iterdir()) if self.parts.is_dir() and not self.parts.is_symlink() else None
+        if entries is None or any(not e.is_file() or e.is_symlink() or not is_ours(e) for e in entries):
             raise ValueError(f"{self.parts} exists and is not the parts folder of a vdswarp USD output: "
                              "move it away or choose another --output")
-        shutil.rmtree(self.parts)
+        fd = self._lock_existing() if (self.parts / "lock").exists() else None
+        try:
+            shutil.rmtree(self.parts)
+        finally:
+            if fd is not None:
+                os.close(fd)
 
     # -- content -----------------------------------------------------------------------------------
     def add_mesh(self, name: str, vertices, faces) -> None:
@@ -227,7 +341,8 @@ class UsdWriter:
             fh.flush()
             os.fsync(fh.fileno())
         return {
-            "path": str(self.path),
+            "path": os.path.abspath(self.path),
+            "id": self.run_id,
             "fps": self.fps,
             "instancer": self.instancer,
             "exact": self.exact,
@@ -242,15 +357,21 @@ class UsdWriter:
         }
 
     @classmethod
-    def resume(cls, meta: dict) -> UsdWriter:
-        """Reopen a writer from :meth:`checkpoint`'s dict (frames after it are dropped)."""
-        parts = Path(meta["path"]).with_name(Path(meta["path"]).name + ".parts")
-        if not parts.is_dir():
-            raise ValueError(f"cannot resume USD output: {parts} is missing")
+    def resume(cls, meta: dict, path=None) -> UsdWriter:
+        """Reopen a writer from :meth:`checkpoint`'s dict (frames after it are dropped).
+
+        Args:
+            meta: the dict of :meth:`checkpoint`.
+            path: the output now (default: the absolute path the checkpoint recorded); its parts
+                folder must be the checkpoint's run (same id) with no stream shorter than recorded.
+
+        Raises:
+            ValueError: the folder is missing, another run's, in use, or shorter than recorded.
+        """
         return cls(
-            meta["path"], fps=meta["fps"], instancer=meta["instancer"], root=meta["root"],
-            exact=meta.get("exact", False), kind=meta.get("kind", "granular"), edges=meta.get("edges", False),
-            edge_width=meta.get("edge_width"), _resume=meta
+            meta["path"] if path is None else path, fps=meta["fps"], instancer=meta["instancer"],
+            root=meta["root"], exact=meta.get("exact", False), kind=meta.get("kind", "granular"),
+            edges=meta.get("edges", False), edge_width=meta.get("edge_width"), _resume=meta
         )
 
     # -- assembly ----------------------------------------------------------------------------------
@@ -337,6 +458,7 @@ class UsdWriter:
                     )
                 out.write("}\n")
         shutil.rmtree(self.parts, ignore_errors=True)
+        self._release()
         self.closed = True
         return self.path
 
@@ -350,4 +472,14 @@ class UsdWriter:
         """Close the streams without writing the stage (the parts folder stays for a resume)."""
         for fh in self._files.values():
             fh.close()
+        self._release()
+        self.closed = True
+
+    def discard(self) -> None:
+        """Close the streams and remove the parts folder (an unfinished output nothing resumes)."""
+        for fh in self._files.values():
+            fh.close()
+        if self._lock_fd is not None or fcntl is None:  # the folder is ours to remove
+            shutil.rmtree(self.parts, ignore_errors=True)
+        self._release()
         self.closed = True

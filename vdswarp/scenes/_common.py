@@ -9,10 +9,13 @@ common flags (``--device``, ``--num-frames``, ``--output``, ``--seed``, ``--quie
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,9 +25,44 @@ import numpy as np
 from .._progress import CountLines
 from ..granular import GranularParams, GranularSolver, PhaseTimers, kinetic_energy, update_diagram
 from ..io import atomic_path, atomic_write, check_output_path
-from ..sph import SPHModel, SPHState
+from ..sph import SPHModel, SPHState, random_block
 
-__all__ = ["Scene", "add_common_arguments", "run_scene", "scene_main", "check_invariants", "RunResult"]
+__all__ = [
+    "Scene", "add_common_arguments", "run_scene", "scene_main", "check_invariants", "RunResult",
+    "place_block", "Terminated", "terminate_as_interrupt",
+]
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that the same cleanup runs (temporary files, parts folder);
+    ``exit_code`` is 128 + the signal number (143)."""
+
+    def __init__(self, signum: int = signal.SIGTERM):
+        super().__init__(f"terminated by signal {signum}")
+        self.exit_code = 128 + int(signum)
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt():
+    """While inside, SIGTERM raises :class:`Terminated` (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated(signum)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def interrupted_exit(prog: str, e: KeyboardInterrupt) -> int:
+    """Print ``PROG: interrupted`` (or ``terminated``) and return the exit status (130, 143)."""
+    print(f"{prog}: {'terminated' if isinstance(e, Terminated) else 'interrupted'}", file=sys.stderr)
+    return getattr(e, "exit_code", 130)
 
 
 @dataclass
@@ -126,6 +164,16 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60
     g.add_argument("--resume", action="store_true", help="continue from OUT.ckpt.npz")
 
 
+def _preview_path(args, out: Path) -> Path | None:
+    if args.no_preview:
+        return None
+    return Path(args.preview) if args.preview else out.with_suffix(".png")
+
+
+def _timings_path(out: Path) -> Path:
+    return out.with_name(out.stem + ".timings.json")
+
+
 def _validate(args, name):
     if args.num_frames < 1:
         raise ValueError(f"--num-frames must be >= 1, got {args.num_frames}")
@@ -134,13 +182,54 @@ def _validate(args, name):
     out = Path(args.output) if args.output else Path(f"{name}.usd")
     if out.suffix.lower() not in (".usd", ".usda"):
         raise ValueError(f"--output must end in .usd or .usda, got {str(out)!r}")
-    # every output is checked before the run: a missing folder is an error, never created
+    # every output is checked before the run (the derived ones too): a missing folder is an
+    # error, never created
     check_output_path(out, "--output")
-    if args.preview and not args.no_preview:
-        if Path(args.preview).suffix.lower() != ".png":
-            raise ValueError(f"--preview must end in .png, got {args.preview!r}")
-        check_output_path(args.preview, "--preview")
+    check_output_path(_timings_path(out), "timings file")
+    if args.preview and not args.no_preview and Path(args.preview).suffix.lower() != ".png":
+        raise ValueError(f"--preview must end in .png, got {args.preview!r}")
+    preview = _preview_path(args, out)
+    if preview is not None:
+        try:
+            check_output_path(preview, "--preview" if args.preview else "default preview")
+        except ValueError as e:
+            raise type(e)(f"{e}{'' if args.preview else ' (pass --preview PATH or --no-preview)'}") from None
+    if args.checkpoint_every or args.resume:
+        check_output_path(_ckpt_path(out), "checkpoint")
     return out
+
+
+def place_block(lo, hi, count: int, *, radius, seed=None, max_grow: int = 12):
+    """``count`` non-overlapping random balls in a start block (:func:`vdswarp.sph.random_block`).
+
+    The block is at least 2.5 r_max tall (a block thinner than a ball drops it: the cup placed 0 of
+    5 balls) and grows by half in z until every ball fits; x and y are the container's business.
+
+    Args:
+        lo, hi: corners of the block [m]; ``hi[2]`` is a first guess of its top.
+        count: number of balls.
+        radius: a radius [m] or a range (r_min, r_max) [m] (see :func:`vdswarp.sph.sample_radii`).
+
+    Returns:
+        (positions [m] (count, 3), radii [m] (count,), top of the block [m]).
+
+    Raises:
+        ValueError: the block is narrower than the largest ball, or the balls do not fit.
+    """
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.array(hi, dtype=np.float64)
+    r_max = float(np.max(radius))
+    if ((hi - lo)[:2] < 2.0 * r_max).any():
+        w = (hi - lo) * 1e3
+        raise ValueError(f"the start block ({w[0]:.3g} x {w[1]:.3g} mm) is narrower than the largest "
+                         f"ball (r_max {r_max * 1e3:.3g} mm): lower --r-max")
+    hi[2] = max(hi[2], lo[2] + 2.5 * r_max)
+    for _ in range(max_grow + 1):
+        x, r = random_block(lo, hi, count, radius=radius, seed=seed)
+        if len(r) == count:
+            return x, r, float(hi[2])
+        hi[2] = lo[2] + 1.5 * (hi[2] - lo[2])
+    raise ValueError(f"could place only {len(r)} of {count} balls")
 
 
 def check_invariants(scene: Scene, *, tol_rel: float = 1e-6) -> dict:
@@ -246,13 +335,46 @@ def _ckpt_path(out: Path) -> Path:
     return out.with_name(out.stem + ".ckpt.npz")
 
 
-def _scene_args_key(args) -> dict:
+def _scene_args_key(args, out: Path) -> dict:
+    """The flags a checkpoint must match to be resumed (not those that leave the run unchanged:
+    --checkpoint-every, --quiet, the preview). The output is its file name only (b.usd vs b.usda
+    share b.ckpt.npz): the checkpoint is found beside the output, wherever that folder is now."""
     skip = {"quiet", "resume", "checkpoint_every", "func", "preview", "no_preview", "scene"}
     key = {k: v for k, v in sorted(vars(args).items()) if k not in skip and not callable(v)}
-    for k in ("output", "mesh"):  # one file however it is spelled (x.usd, ./x.usd)
-        if isinstance(key.get(k), str) and key[k]:
-            key[k] = os.path.realpath(key[k])
+    key["output"] = out.name
+    if isinstance(key.get("mesh"), str) and key["mesh"]:  # one file however it is spelled
+        key["mesh"] = os.path.realpath(key["mesh"])
     return key
+
+
+_CKPT_ARRAYS = ("positions", "velocities", "radii", "masses")
+
+
+def _read_checkpoint(path: Path, key: str):
+    """(meta, arrays) of the checkpoint at ``path`` written with the flags ``key``; ValueError
+    (one line) if it is missing, unreadable or of other flags."""
+    if not path.is_file():
+        raise ValueError(f"--resume: no checkpoint {path}")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+        if head != b"PK\x03\x04":
+            raise ValueError("empty file" if not head else "not an .npz archive")
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: np.array(z[k]) for k in _CKPT_ARRAYS}
+        int(meta["frame"]), meta["usd"]["sizes"], meta["timers"], str(meta["args"])  # noqa: B018
+    except Exception as e:  # noqa: BLE001 (whatever is wrong with it, it cannot be resumed)
+        raise ValueError(f"checkpoint {path} is unreadable: {e or type(e).__name__}") from None
+    if meta["args"] != key:
+        try:
+            old, new = json.loads(meta["args"]), json.loads(key)
+            diff = ", ".join(f"{k} {old.get(k)!r} (now {new.get(k)!r})" for k in sorted(set(old) | set(new))
+                             if old.get(k) != new.get(k))
+        except (TypeError, ValueError, AttributeError):
+            diff = meta["args"]
+        raise ValueError(f"--resume: {path} was written with other scene flags: {diff}")
+    return meta, arrays
 
 
 class _Progress(CountLines):
@@ -276,51 +398,67 @@ class _Progress(CountLines):
 
 
 def run_scene(build, args, name: str) -> RunResult:
-    """Build and run a scene with the common flags; returns a :class:`RunResult`."""
+    """Build and run a scene with the common flags; returns a :class:`RunResult`.
+
+    All outputs (USD, timings JSON, PNG, checkpoint) are checked before the run. A fresh run
+    removes a stale ``OUT.ckpt.npz`` (its parts folder is replaced); an interrupted run (Ctrl-C,
+    SIGTERM: :class:`Terminated`) or a failed one leaves ``OUT.usd.parts/`` only when a checkpoint
+    refers to it.
+    """
+    with terminate_as_interrupt():
+        return _run_scene(build, args, name)
+
+
+def _run_scene(build, args, name: str) -> RunResult:
     from ..usd import UsdWriter
 
     out = _validate(args, name)
-    scene: Scene = build(args)
+    ckpt = _ckpt_path(out)
+    key = json.dumps(_scene_args_key(args, out), sort_keys=True, default=str)
+    meta = _read_checkpoint(ckpt, key) if args.resume else None
+    scene = build(args)
+    if not isinstance(scene, Scene):
+        raise ValueError(f"{name}: build(args) must return a vdswarp.scenes._common.Scene, "
+                         f"got {type(scene).__name__}")
     scene.granular = GranularParams(**{**scene.granular.__dict__, "contacts": args.contacts})
     solver = GranularSolver(scene.model, scene.granular)
     state = scene.state
-    ckpt = _ckpt_path(out)
     start_frame = 0
     timers = solver.timers
-    key = json.dumps(_scene_args_key(args), sort_keys=True, default=str)
-    writer = None
-    if args.resume:
-        if not ckpt.is_file():
-            raise ValueError(f"--resume: no checkpoint {ckpt}")
-        with np.load(ckpt, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            if meta["args"] != key:
-                raise ValueError(f"--resume: {ckpt} was written with other scene flags ({meta['args']})")
-            n = int(z["positions"].shape[0])
-            state.count = 0
-            state.append(z["positions"], z["velocities"], z["radii"], z["masses"])
-            assert state.count == n
+    if meta is not None:
+        meta, z = meta
+        n = int(z["positions"].shape[0])
+        state.count = 0
+        state.append(z["positions"], z["velocities"], z["radii"], z["masses"])
+        assert state.count == n
         start_frame = int(meta["frame"])
         solver.timers = timers = PhaseTimers.from_dict(meta["timers"])
-        writer = UsdWriter.resume(meta["usd"])
+        # the output given now (the checkpoint's path may be relative to another folder); the
+        # writer checks that the parts folder is the checkpoint's run and long enough
+        writer = UsdWriter.resume(meta["usd"], out)
     else:
         writer = UsdWriter(out, fps=scene.fps, instancer=args.instancer, edges=args.edges)
-        for mname, mesh in scene.meshes.items():
-            writer.add_mesh(mname, mesh.vertices, mesh.faces)
-        _write_frame(writer, 0, state, solver, timers)
-    ids = None  # noqa: F841 (ids are the state order; balls are never removed)
+        # a stale checkpoint of an earlier run: its parts folder was just replaced
+        with contextlib.suppress(FileNotFoundError):
+            ckpt.unlink()
+    keep_parts = meta is not None  # while a checkpoint refers to the parts folder
     prog = _Progress(args.num_frames, args.quiet, start_frame)
-    if not args.quiet:
-        print(
-            f"{name}: {state.count} balls, r {float(state.radii.numpy().min()) * 1e3:.2f}-"
-            f"{float(state.radii.numpy().max()) * 1e3:.2f} mm, {scene.steps_per_frame} steps/frame x "
-            f"{scene.granular.sph_substeps} SPH substeps, device {scene.model.device}, contacts {args.contacts}",
-            file=sys.stderr,
-        )
     t_run = time.perf_counter()
     stats = {}
     worst = 0.0
     try:
+        if meta is None:
+            for mname, mesh in scene.meshes.items():
+                writer.add_mesh(mname, mesh.vertices, mesh.faces)
+            _write_frame(writer, 0, state, solver, timers)
+        if not args.quiet:
+            print(
+                f"{name}: {state.count} balls, r {float(state.radii.numpy().min()) * 1e3:.2f}-"
+                f"{float(state.radii.numpy().max()) * 1e3:.2f} mm, {scene.steps_per_frame} steps/frame x "
+                f"{scene.granular.sph_substeps} SPH substeps, device {scene.model.device}, "
+                f"contacts {args.contacts}",
+                file=sys.stderr,
+            )
         for f in range(start_frame + 1, args.num_frames + 1):
             for _ in range(scene.steps_per_frame):
                 stats = solver.step(state, scene.dt)
@@ -329,13 +467,17 @@ def run_scene(build, args, name: str) -> RunResult:
             if args.checkpoint_every and f % args.checkpoint_every == 0 and f < args.num_frames:
                 with timers("write"):
                     _save_checkpoint(ckpt, f, state, writer, timers, key)
+                keep_parts = True
             prog.update(f, f"contacts {stats.get('contacts', 0)}")
+        prog.close()
+        with timers("write"):
+            writer.close()
     except BaseException:
-        writer.abort()
+        if keep_parts:
+            writer.abort()
+        else:
+            writer.discard()
         raise
-    prog.close()
-    with timers("write"):
-        writer.close()
     wall = time.perf_counter() - t_run
     inv = check_invariants(scene)
     steps = (args.num_frames - start_frame) * scene.steps_per_frame
@@ -352,15 +494,14 @@ def run_scene(build, args, name: str) -> RunResult:
         "max_step_overlap_m": worst,
         "invariants": inv,
     }
-    timing_path = out.with_name(out.stem + ".timings.json")
+    timing_path = _timings_path(out)
     atomic_write(timing_path, json.dumps(timings, indent=2) + "\n")
-    preview = None
-    if not args.no_preview:
+    preview = _preview_path(args, out)
+    if preview is not None:
         from ..preview import render_scene
 
-        preview = Path(args.preview) if args.preview else out.with_suffix(".png")
         render_scene(scene, preview)
-    if ckpt.exists():
+    with contextlib.suppress(FileNotFoundError):
         ckpt.unlink()
     if not args.quiet:
         print(timers.table(steps=max(1, steps)), file=sys.stderr)
@@ -422,13 +563,13 @@ def scene_main(module_name: str, description: str, add_arguments, build, *, defa
         except ValueError as e:
             print(f"{name}: error: {e}", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:
-            print(f"{name}: interrupted", file=sys.stderr)
-            return 130
+        except KeyboardInterrupt as e:
+            return interrupted_exit(name, e)
         return 0
 
     main.make_parser = make_parser
     main.scene_name = name
+    main.build = build
     return main
 
 

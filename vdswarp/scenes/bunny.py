@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
-from ..sph import SPHModel, load_mesh, random_block
-from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ..sph import SPHModel, load_mesh
+from ._common import Scene, place_block, positive_float, positive_int, ratio_float, scene_main
 from ._shapes import box_mesh, mesh_distance, winding_number
 
 DESCRIPTION = __doc__.split("\n")[0]
@@ -44,19 +44,14 @@ def build(args) -> Scene:
     # 2 r_max dropped every large ball: --ratio 10 --balls 80 gave 37 balls of ratio 5), and
     # taller when the random placement cannot fit every ball
     height = max(4.0 * r_max, args.balls * (r_min + r_max) ** 3 / (side * side * 0.25))
-    for _ in range(8):
-        x, r = random_block(
-            (-side / 2, -side / 2, top + 0.01),
-            (side / 2, side / 2, top + 0.01 + height),
-            args.balls,
-            radius=(r_min, r_max),
-            seed=args.seed,
-        )
-        if len(r) == args.balls:
-            break
-        height *= 1.5
-    if len(r) < args.balls:
-        raise ValueError(f"could place only {len(r)} of {args.balls} balls")
+    x, r, block_top = place_block(
+        (-side / 2, -side / 2, top + 0.01),
+        (side / 2, side / 2, top + 0.01 + height),
+        args.balls,
+        radius=(r_min, r_max),
+        seed=args.seed,
+    )
+    height = block_top - (top + 0.01)
     box = ((-0.13, -0.13, 0.0), (0.13, 0.13, top + 0.04 + height))
     model = SPHModel(
         granular_sph_params(0.5 * (r_min + r_max)), box=box, mesh=m, mesh_side="outside", device=args.device

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
-from ..sph import SPHModel, random_block
-from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ..sph import SPHModel
+from ._common import Scene, place_block, positive_float, positive_int, ratio_float, scene_main
 from ._shapes import box_mesh
 
 DESCRIPTION = __doc__.split("\n")[0]
@@ -27,9 +27,7 @@ def build(args) -> Scene:
     # the (r_min + r_max)^3 cells); the box is a cube unless the block reaches above it
     z0 = 0.4 * L
     top = z0 + max(0.6 * L, args.balls * (r_min + r_max) ** 3 / (L * L * 0.25))
-    x, r = random_block((0.0, 0.0, z0), (L, L, top), args.balls, radius=(r_min, r_max), seed=args.seed)
-    if len(r) < args.balls:
-        raise ValueError(f"could place only {len(r)} of {args.balls} balls (--size too small?)")
+    x, r, top = place_block((0.0, 0.0, z0), (L, L, top), args.balls, radius=(r_min, r_max), seed=args.seed)
     box = ((0.0, 0.0, 0.0), (L, L, max(L, top)))
     model = SPHModel(granular_sph_params(0.5 * (r_min + r_max)), box=box, device=args.device)
     lo, hi = np.array(box[0]), np.array(box[1])

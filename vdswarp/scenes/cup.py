@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
-from ..sph import SPHModel, random_block
-from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ..sph import SPHModel
+from ._common import Scene, place_block, positive_float, positive_int, ratio_float, scene_main
 from ._shapes import box_mesh, cup_mesh, cup_profile, mesh_distance, polygon_distance
 
 DESCRIPTION = __doc__.split("\n")[0]
@@ -39,11 +39,11 @@ def build(args) -> Scene:
     mean_d3 = (r_min + r_max) ** 3
     height = args.balls * mean_d3 / (4 * half * half * 0.25)
     z0 = 0.09
-    x, r = random_block(
+    # at least 2.5 r_max tall, taller until every ball fits (a few balls: thinner than one ball)
+    x, r, top = place_block(
         (-half, -half, z0), (half, half, z0 + height), args.balls, radius=(r_min, r_max), seed=args.seed
     )
-    if len(r) < args.balls:
-        raise ValueError(f"could place only {len(r)} of {args.balls} balls")
+    height = top - z0
     box = ((-0.12, -0.12, 0.0), (0.12, 0.12, z0 + height + 0.02))
     params = granular_sph_params(0.5 * (r_min + r_max))
     model = SPHModel(params, ground=0.0, box=box, mesh=mesh, mesh_side="outside", device=args.device)

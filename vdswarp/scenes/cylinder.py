@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..granular import GranularParams, granular_sph_params
-from ..sph import Cylinder, SPHModel, random_block
-from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ..sph import Cylinder, SPHModel
+from ._common import Scene, place_block, positive_float, positive_int, ratio_float, scene_main
 
 DESCRIPTION = __doc__.split("\n")[0]
 
@@ -26,13 +26,12 @@ def build(args) -> Scene:
         raise ValueError("need --balls >= 1, --r-max > 0, --ratio >= 1")
     r_max, r_min = args.r_max, args.r_max / args.ratio
     R = 0.03 * (args.balls / 156.0) ** (1.0 / 3.0) * (r_max / 0.004)
+    R = max(R, 1.1 * r_max * np.sqrt(2.0) / 0.95)  # the start block at least 2.2 r_max wide (--balls 1)
     half = 0.95 * R / np.sqrt(2.0)
     height = args.balls * (r_min + r_max) ** 3 / (4 * half * half * 0.25)
-    x, r = random_block(
+    x, r, height = place_block(
         (-half, -half, 0.0), (half, half, height), args.balls, radius=(r_min, r_max), seed=args.seed
     )
-    if len(r) < args.balls:
-        raise ValueError(f"could place only {len(r)} of {args.balls} balls")
     H = height + 0.02
     cyl = Cylinder(center=(0.0, 0.0), radius=R, z_min=0.0, z_max=H)
     model = SPHModel(granular_sph_params(0.5 * (r_min + r_max)), cylinder=cyl, device=args.device)

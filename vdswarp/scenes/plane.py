@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from ..granular import GranularParams, granular_sph_params
-from ..sph import SPHModel, random_block
-from ._common import Scene, positive_float, positive_int, ratio_float, scene_main
+from ..sph import SPHModel
+from ._common import Scene, place_block, positive_float, positive_int, ratio_float, scene_main
 from ._shapes import ground_mesh
 
 DESCRIPTION = __doc__.split("\n")[0]
@@ -20,15 +20,15 @@ def build(args) -> Scene:
     if args.balls < 1 or not args.r_max > 0 or not args.ratio >= 1:
         raise ValueError("need --balls >= 1, --r-max > 0, --ratio >= 1")
     r_max, r_min = args.r_max, args.r_max / args.ratio
-    side = (args.balls * (r_min + r_max) ** 3 / 0.3) ** (1 / 3)
-    x, r = random_block(
+    side = max((args.balls * (r_min + r_max) ** 3 / 0.3) ** (1 / 3), 2.5 * r_max)
+    x, r, top = place_block(
         (-side / 2, -side / 2, 0.03),
         (side / 2, side / 2, 0.03 + side),
         args.balls,
         radius=(r_min, r_max),
         seed=args.seed,
     )
-    domain = ((-0.3, -0.3, 0.0), (0.3, 0.3, 0.1 + side))
+    domain = ((-0.3, -0.3, 0.0), (0.3, 0.3, top + 0.07))
     model = SPHModel(
         granular_sph_params(0.5 * (r_min + r_max)), ground=0.0, domain=domain, device=args.device
     )
