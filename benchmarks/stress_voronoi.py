@@ -100,6 +100,12 @@ def make(regime, rng, n):
         c = np.vstack([rng.uniform(0, (k / 1.1) ** (1 / 3), (k, 3)),
                        rng.uniform(0, ((n - k) / 1.1) ** (1 / 3), (n - k, 3)) + d])
         return c, rng.uniform(0.5, 1.5, n)
+    if regime == "int_lattice":
+        # overlapping balls of two radii on a random part of an integer lattice: exact collinear
+        # and coplanar quadruples, double roots at vertices
+        side = max(int(round((3.0 * n) ** (1 / 3))), 2)
+        g = np.unique(rng.integers(0, side, (n, 3)).astype(float), axis=0)
+        return g, rng.choice([0.5, 1.0], len(g))
     if regime == "touching":
         c, r = [np.zeros(3)], [1.0]
         while len(c) < n:
@@ -125,7 +131,7 @@ def make(regime, rng, n):
 
 REGIMES = ["cluster", "ratio50", "scale_small", "scale_big", "offset", "near_dup", "line", "two_scales",
            "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8", "bed",
-           "far_clusters"]
+           "far_clusters", "int_lattice"]
 
 
 def lost_pairs(d, q):

@@ -1037,11 +1037,27 @@ def offer_roots(
         if dl < -eps_s * sc:
             continue
         if dl <= eps_s * sc:
-            # tangent at the start too (degenerate): counts only if it enters
+            # tangent at the start too (degenerate): counts only if it enters. Where its rate
+            # along the arc is zero to round-off (a double root: four coplanar centres whose
+            # sphere lies in their plane; three collinear centres, a small ball between two
+            # equal ones), and for the left-out ball's second root at the start, the sign of its
+            # gap a little ahead decides (both roots are at the start: it does not change further
+            # on). Five coplanar balls, and overlapping balls on a lattice, got vertices that a
+            # ball entered by 0.3-0.9 with the rate's sign alone
             ue = wp.normalize(pr - E)
             ua = wp.normalize(pr - A)
             tg = trisector_tangent(tri, tr, mr) * dir
-            if wp.dot(ue - ua, tg) >= zero:
+            rate = wp.dot(ue - ua, tg)
+            if e == excl or wp.abs(rate) <= wp.float64(1.0e-6) * wp.length(tg):
+                h = wp.float64(1.0e-4)
+                if tri.kind == TRI_OPEN:
+                    h = h * sc
+                s1 = s0 + dir * h
+                t1 = trisector_t_at(tri, s1)
+                p1 = trisector_point(tri, t1, trisector_mu_at(tri, s1))
+                if wp.length(p1 - E) - re - t1 >= zero:
+                    continue
+            elif rate >= zero:
                 continue
             # entering: ordered by its own parameter, never behind the start (several balls of
             # a nearly degenerate sphere enter within the window: the first of them is the

@@ -326,6 +326,30 @@ def test_two_far_clusters(n_a, n_b, seed, offset):
         assert {tuple(q) for q in d.vertex_balls[mine]} == want
 
 
+def test_double_roots_at_a_vertex_decide_by_the_sign_ahead():
+    """A ball tangent at the start of a traced arc with a zero rate there (a double root) enters
+    or not by its second-order term. Five coplanar balls whose in-plane sphere touches four of
+    them, the same with the fifth ball off the plane, and three collinear centres with a small
+    ball between two equal ones on an overlapping lattice each got vertices that a ball entered
+    by 0.3-0.9 (the rate's sign alone decided). Brute force: every vertex empty and tangent; no
+    vertex of the oracle missing."""
+    c = np.array([[0, 0, 3], [0, 1, 1], [0, 1, 3], [0, 2, 3], [0, 3, 0]], float)
+    r = np.array([1.0, 1.0, 0.5, 1.0, 1.0])
+    d = voronoi.build(c, r)
+    assert _empty_and_tangent(d, c, r)
+    c2 = c.copy()
+    c2[4, 0] = 0.5
+    d2 = voronoi.build(c2, r)
+    assert _empty_and_tangent(d2, c2, r)
+    # (the oracle cannot solve the four coplanar centres' double root: it may only lack that one)
+    assert {tuple(q) for q in brute_vertices(c2, r)[0]} <= {tuple(q) for q in d2.vertex_balls}
+    rng = np.random.default_rng(0)
+    g = np.unique(rng.integers(0, 9, (400, 3)).astype(float), axis=0)
+    rr = rng.choice([0.5, 1.0], len(g))
+    d3 = voronoi.build(g, rr)
+    assert _empty_and_tangent(d3, g, rr)
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")
