@@ -271,6 +271,30 @@ def test_diagram_does_not_depend_on_units(scale):
     np.testing.assert_allclose(ds.vertex_radii / scale, d1.vertex_radii, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("scale, offset", [(1.0, 3e9), (1.0, 1e10), (1e-22, 0.0), (1e54, 0.0), (1e160, 0.0),
+                                           (1e-6, 1e3)])
+def test_far_offsets_and_extreme_scales_work_in_a_local_frame(scale, offset):
+    """Balls 3e9..1e10 from the origin (unit balls kept ~6 digits: 8-71 entered vertices) and
+    scales of 1e-22 (no vertex), 1e54 or 1e160 (squares overflow) give the diagram of the set
+    near the origin at unit scale; update and insert equal build there too."""
+    rng = np.random.default_rng(0)
+    c, r = rng.uniform(0, 4, (10, 3)), rng.uniform(0.5, 1.0, 10)
+    d1 = voronoi.build(c, r)
+    cs, rs = c * scale + offset, r * scale
+    ds = voronoi.build(cs, rs)
+    for name in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces", "hidden_by"):
+        np.testing.assert_array_equal(getattr(ds, name), getattr(d1, name), err_msg=name)
+    # (the centres themselves are rounded to the offset's float spacing: 2e-6 at 1e10)
+    np.testing.assert_allclose(ds.vertex_radii / scale, d1.vertex_radii, rtol=1e-6,
+                               atol=1e3 * np.spacing(max(offset, 1.0)) / scale)
+    assert ds.centers is not None and np.array_equal(ds.centers, cs)
+    moved = cs + rng.normal(scale=0.01, size=cs.shape) * rs[:, None]
+    np.testing.assert_array_equal(ds.update(moved).vertex_balls, voronoi.build(moved, rs).vertex_balls)
+    extra = cs[:2] + 0.3 * rs[:2, None]
+    np.testing.assert_array_equal(ds.insert(extra, rs[:2]).vertex_balls,
+                                  voronoi.build(np.vstack([cs, extra]), np.r_[rs, rs[:2]]).vertex_balls)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_one_huge_ball_under_tiny_ones(seed):
     # a floor ball of radius 1000 under balls of radius 0.005-0.02: the start of a trace, solved in
@@ -792,6 +816,25 @@ def test_update_and_edge_points_reject_bad_arguments():
         d.update(c[:5])
     with pytest.raises(ValueError, match="radius must be finite"):
         d.edge_points_at_radius(float("nan"))
+
+
+def test_indices_and_thread_counts_are_checked():
+    rng = np.random.default_rng(0)
+    c, r = rng.uniform(0, 4, (10, 3)), rng.uniform(0.5, 1.0, 10)
+    d = voronoi.build(c, r)
+    np.testing.assert_array_equal(d.neighbors(-1), d.neighbors(9))
+    np.testing.assert_array_equal(d.vertex_generators(-1), d.vertex_generators(len(d.vertex_radii) - 1))
+    for bad in (10, -11):
+        with pytest.raises(IndexError, match="out of range for 10 balls"):
+            d.neighbors(bad)
+    with pytest.raises(IndexError, match="vertices"):
+        d.vertex_generators(len(d.vertex_radii))
+    with pytest.raises(TypeError, match="integer"):
+        d.neighbors(1.5)
+    for bad in (1.5, True, 0, "2"):
+        with pytest.raises(ValueError, match="whole number"):
+            voronoi.build(c, r, threads=bad)
+    assert voronoi.build(c, r, threads=np.int64(2)).threads == 2
 
 
 def _gabriel_pairs(c, r):

@@ -88,9 +88,10 @@ edge or a vertex of zero area (the diagonal pairs of a cubic lattice) are neighb
 
 from __future__ import annotations
 
+import operator
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -179,6 +180,18 @@ def _ball_boxes(centers, radii, cell, order, counts, dims):
 # the diagram
 
 
+def _index(i, n: int, what: str) -> int:
+    """``i`` as an index into ``n`` items (negative counts from the end); IndexError outside."""
+    try:
+        k = operator.index(i)
+    except TypeError:
+        raise TypeError(f"{what} index must be an integer, got {i!r}") from None
+    if not -n <= k < n:
+        plural = {"ball": "balls", "vertex": "vertices"}[what]
+        raise IndexError(f"{what} index {k} is out of range for {n} {what if n == 1 else plural}")
+    return k + n if k < 0 else k
+
+
 @dataclass
 class Diagram:
     """The Voronoi diagram of balls. Indices refer to the caller's input order.
@@ -246,11 +259,13 @@ class Diagram:
         return np.column_stack([i[m], j[m]])
 
     def neighbors(self, i: int) -> np.ndarray:
-        """Indices of the neighbours of ball ``i``, ascending (O(degree))."""
+        """Indices of the neighbours of ball ``i`` (negative: from the end), ascending (O(degree))."""
+        i = _index(i, self.num_balls, "ball")
         return self.neighbor_indices[self.neighbor_offsets[i] : self.neighbor_offsets[i + 1]]
 
     def vertex_generators(self, v: int) -> np.ndarray:
-        """All balls tangent to the empty sphere of vertex ``v``."""
+        """All balls tangent to the empty sphere of vertex ``v`` (negative: from the end)."""
+        v = _index(v, len(self.vertex_radii), "vertex")
         return self.vertex_gen_indices[self.vertex_gen_offsets[v] : self.vertex_gen_offsets[v + 1]]
 
     @property
@@ -518,21 +533,26 @@ def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: 
 
 def _resolve_threads(threads, device: str) -> int:
     """CPU worker threads for the kernels: ``threads``, else ``VDSWARP_THREADS``, else the CPUs
-    this process may use; 1 on a GPU."""
-    if device != "cpu":
-        return 1
+    this process may use; 1 on a GPU. A count that is not a whole number >= 1 is an error (also
+    on a GPU, where it is not used)."""
+    source = "threads"
     if threads is None:
         env = os.environ.get("VDSWARP_THREADS", "")
         if env.strip():
-            threads = int(env)
-        else:
-            if hasattr(os, "sched_getaffinity"):
-                threads = len(os.sched_getaffinity(0))
-            else:
-                threads = os.cpu_count() or 1
-    if int(threads) < 1:
-        raise ValueError(f"threads must be >= 1, got {threads!r}")
-    return int(threads)
+            source = "VDSWARP_THREADS"
+            try:
+                threads = int(env)
+            except ValueError:
+                raise ValueError(f"VDSWARP_THREADS must be a whole number >= 1, got {env!r}") from None
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or int(threads) < 1:
+            raise ValueError(f"{source} must be a whole number >= 1, got {threads!r}")
+        threads = int(threads)
+    if device != "cpu":
+        return 1
+    if threads is None:
+        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return threads
 
 
 class _Builder:
@@ -681,6 +701,44 @@ class _Builder:
         return seed_pairs, triples, p, t
 
 
+def _frame(c: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The local frame the kernels work in, (origin o, power-of-two scale s), or None for the
+    caller's own: balls far from the origin compared with their extent are moved to it (at 3e9
+    from the origin, unit balls kept ~6 digits and the diagram had 8-71 entered vertices), and an
+    extent far from 1 is scaled by an exact power of two (1e-22: no vertex; 1e160: squares
+    overflow). A set already near the origin at a moderate scale is left as it is (results do not
+    change bitwise). Applied alike by build, update and insert (the frame is a function of the
+    balls, so update and build of one set share it)."""
+    if len(r) == 0:
+        return None
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    ext = float(max((hi - lo).max(), 2.0 * r.max()))
+    mid = 0.5 * (lo + hi)
+    if not ext > 0.0:
+        ext = float(max(np.abs(mid).max(), 1.0))
+    k = int(np.round(np.log2(ext)))
+    s = 2.0 ** k if (k < -20 or k > 40) else 1.0
+    o = mid if float(np.abs(mid).max()) > 1024.0 * ext else np.zeros(3)
+    if s == 1.0 and not o.any():
+        return None
+    return o, s
+
+
+def _to_frame(d: Diagram, o: np.ndarray, s: float) -> Diagram:
+    """A view of ``d`` (its topology shared) with the geometry moved by ``x -> (x - o) / s``."""
+    return replace(d, centers=(d.centers - o) / s, radii=d.radii / s,
+                   vertex_centers=(d.vertex_centers - o) / s, vertex_radii=d.vertex_radii / s)
+
+
+def _from_frame(d: Diagram, o: np.ndarray, s: float, c: np.ndarray, r: np.ndarray) -> Diagram:
+    """A diagram computed in the frame (o, s), in the caller's coordinates (balls ``c, r``)."""
+    d.centers = c
+    d.radii = r
+    d.vertex_centers = d.vertex_centers * s + o
+    d.vertex_radii = d.vertex_radii * s
+    return d
+
+
 def build(centers, radii, *, device: str | None = "cpu", threads: int | None = None, progress=None) -> Diagram:
     """Build the Voronoi diagram of balls.
 
@@ -704,6 +762,12 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
     n = len(r)
     if n == 0:
         return _finish_empty(c, r, t_start, device)
+    fr = _frame(c, r)
+    if fr is not None:
+        o, s = fr
+        d = _from_frame(build((c - o) / s, r / s, device=device, threads=threads, progress=progress), o, s, c, r)
+        d.seconds = time.perf_counter() - t_start
+        return d
     threads = _resolve_threads(threads, device)
     # work on the balls sorted along the grid (cache locality), report in the caller's order
     perm = _spatial_order(c) if n >= _BUILD_PERM_MIN else np.arange(n)
@@ -1640,6 +1704,12 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
     n0 = d.num_balls
     if len(nr) == 0:
         return d
+    fr = _frame(c, r)
+    if fr is not None:
+        o, s = fr
+        out = _from_frame(insert(_to_frame(d, o, s), (nc - o) / s, nr / s), o, s, c, r)
+        out.seconds = time.perf_counter() - t_start
+        return out
     if n0 == 0 or len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
         return build(c, r, device=d.device, threads=d.threads)
     b = _Builder(c, r, d.device, threads=d.threads)
@@ -1694,6 +1764,12 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
     t_start = time.perf_counter()
+    fr = _frame(c, r)
+    if fr is not None:
+        o, s = fr
+        out = _from_frame(_update(_to_frame(d, o, s), (c - o) / s, r / s), o, s, c, r)
+        out.seconds = time.perf_counter() - t_start
+        return out
     # degenerate vertices (five or more balls on one empty sphere): which of their quadruples the
     # tracing reaches, and so their zero-length arcs and edges, depends on the order of the work;
     # update equals build there only by being one (before, and when the new diagram has one). A
