@@ -131,3 +131,129 @@ def test_voronoi_usd_has_the_balls_and_the_edge_curves(tmp_path, capsys, shared)
         assert main(["voronoi", str(src), *extra]) == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not (tmp_path / "x.obj").exists() and not (tmp_path / "y.usd").exists()
+
+
+# -- outputs: links, FIFOs, devices, folder paths, empty paths, the input ---------------------------
+
+BALLS5 = "0 0 0 1\n3 0 0 1\n0 3 0 1\n0 0 3 1\n2 2 2 1\n"
+
+
+def test_outputs_that_are_a_link_a_fifo_and_a_device_stay_what_they_are(tmp_path):
+    import os
+    import stat
+    import threading
+
+    b = tmp_path / "b.xyzr"
+    b.write_text(BALLS5)
+    nul, fifo, link, target = tmp_path / "nul", tmp_path / "fifo", tmp_path / "link", tmp_path / "t.npz"
+    try:
+        os.mknod(nul, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    except (PermissionError, OSError):
+        nul.symlink_to(os.devnull)  # not root: a link to the null device (kept, the device written)
+    os.mkfifo(fifo)
+    target.write_text("old")
+    link.symlink_to(target.name)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo).read()), daemon=True)
+    reader.start()
+    rc = main(["voronoi", str(b), "--vertices", str(nul), "--neighbors", str(fifo), "--output", str(link),
+               "--quiet"])
+    reader.join(30)
+    assert rc == 0
+    assert stat.S_ISCHR(os.stat(nul).st_mode) and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    assert link.is_symlink() and os.readlink(link) == target.name
+    assert np.load(target)["vertex_balls"].shape == (3, 4)
+    assert got[0].splitlines()[:2] == ["0 1", "0 2"] and len(got[0].splitlines()) == 10
+
+
+def test_vertices_to_a_descriptor_path_follow_what_was_printed(tmp_path):
+    # `vdswarp voronoi b --vertices /dev/stdout > out.txt`, with a link of our own to the descriptor
+    import os
+    import subprocess
+    import sys
+
+    if not os.path.isdir("/proc/self/fd"):
+        import pytest
+
+        pytest.skip("no /proc/self/fd")
+    b = tmp_path / "b.xyzr"
+    b.write_text(BALLS5)
+    so = tmp_path / "so"
+    so.symlink_to("/proc/self/fd/1")
+    with open(tmp_path / "out.txt", "w") as out:
+        r = subprocess.run([sys.executable, "-m", "vdswarp.cli", "voronoi", str(b), "--vertices", str(so),
+                            "--neighbors", str(so)], stdout=out, stderr=subprocess.PIPE, text=True)
+    assert r.returncode == 0, r.stderr
+    lines = (tmp_path / "out.txt").read_text().splitlines()
+    assert len(lines) == 3 + 10 + 1 and lines[0].startswith("0 1 2 4 ") and lines[3] == "0 1"
+    assert lines[-1].startswith("balls 5, vertices 3")
+
+
+def test_folder_path_and_empty_paths_are_errors(tmp_path, capsys):
+    b = tmp_path / "b.xyzr"
+    b.write_text(BALLS5)
+    for flag in ("--vertices", "--neighbors", "--output", "--usd"):
+        for value, needle in ((str(tmp_path / "newdir") + "/", "is a folder path, expected a file"),
+                              ("", "empty path")):
+            assert main(["voronoi", str(b), flag, value]) == 2, (flag, value)
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and flag in err[0] and needle in err[0]
+    assert main(["voronoi", ""]) == 2
+    assert "BALLS: empty path" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.xyzr"]
+
+
+def test_an_output_is_never_the_input(tmp_path, capsys, monkeypatch):
+    import os
+
+    monkeypatch.chdir(tmp_path)
+    b = tmp_path / "in.xyzr"
+    b.write_text(BALLS5)
+    (tmp_path / "sym.txt").symlink_to(b)
+    os.link(b, tmp_path / "hard.txt")
+    v = tmp_path / "v.txt"
+    for flag in ("--vertices", "--neighbors", "--output"):
+        for out in ("in.xyzr", "./in.xyzr", str(b), "sym.txt", "hard.txt"):
+            other = "--vertices" if flag != "--vertices" else "--neighbors"
+            assert main(["voronoi", "in.xyzr", other, str(v), flag, out]) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and "is the input BALLS in.xyzr" in err[0] and flag in err[0]
+    assert b.read_text() == BALLS5 and not v.exists()
+
+
+def test_run_shared_output_checks(tmp_path, capsys, monkeypatch):
+    # run's outputs: "" is not the default name (NAME.usd here), and a folder path is not a file
+    monkeypatch.chdir(tmp_path)
+    for argv in (["plane", "--output", ""], ["plane", "--output", f"{tmp_path}/x.usd/"],
+                 ["plane", "--output", f"{tmp_path}/x.usd", "--preview", ""]):
+        assert main(["run", *argv, "--num-frames", "1"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and ("empty path" in err[0] or "is a folder path" in err[0])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_two_outputs_may_not_be_one_file_but_may_share_a_device(tmp_path, capsys):
+    import os
+    import stat
+
+    b = tmp_path / "b.xyzr"
+    b.write_text(BALLS5)
+    v = tmp_path / "v.txt"
+    (tmp_path / "lv.txt").symlink_to(v.name)
+    for other in (f"{tmp_path}/./v.txt", str(tmp_path / "lv.txt")):
+        assert main(["voronoi", str(b), "--vertices", str(v), "--neighbors", other]) == 2
+        assert "name the same file" in capsys.readouterr().err
+    assert not v.exists()
+    nul = tmp_path / "nul"
+    try:
+        os.mknod(nul, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    except (PermissionError, OSError):
+        nul.symlink_to(os.devnull)
+    assert main(["voronoi", str(b), "--vertices", str(nul), "--neighbors", str(nul), "--quiet"]) == 0
+
+
+def test_build_of_an_empty_list_is_zero_balls():
+    from vdswarp import voronoi
+
+    d = voronoi.build([], [])
+    assert d.num_balls == 0 and len(d.vertex_radii) == 0

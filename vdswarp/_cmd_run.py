@@ -100,6 +100,34 @@ def _scene_entry(mod, spec: str | None):
     raise UserError(f"{spec}: a scene file must define add_arguments(parser) and build(args)")
 
 
+#: (argparse dest, flag) of the scenes' output files and input files (of any scene that has them)
+OUTPUT_FLAGS = (("output", "--output"), ("preview", "--preview"), ("front_csv", "--front-csv"))
+INPUT_FLAGS = (("mesh", "--mesh"),)
+
+
+def check_scene_paths(sargs) -> None:
+    """The shared output checks on a scene's parsed flags, before the scene runs: an output given
+    as "" or as a folder path (``out.usd/``) is an error, not the default (a scene's own checks
+    test ``if args.output``, and ``Path`` drops a trailing slash), and no output may be an input
+    (``--mesh``). Raises :class:`vdswarp.io.OutputPathError` (one line)."""
+    from .io import check_not_input, check_output_path
+
+    outs = []
+    for dest, flag in OUTPUT_FLAGS:
+        value = getattr(sargs, dest, None)
+        if value is None or (dest == "preview" and getattr(sargs, "no_preview", False)):
+            continue
+        check_output_path(value, flag)
+        outs.append((flag, value))
+    ins = []
+    for dest, flag in INPUT_FLAGS:
+        value = getattr(sargs, dest, None)
+        if value == "":
+            raise UserError(f"{flag}: empty path, expected a file")
+        ins.append((flag, value))
+    check_not_input(outs, ins)
+
+
 def _run(args) -> int:
     from .scenes._common import run_scene, terminate_as_interrupt
 
@@ -112,7 +140,11 @@ def _run(args) -> int:
         mod = resolve_scene(spec)
         main, build = _scene_entry(mod, spec)
         if build is None:  # a script with its own flags and outputs (the SPH dam break)
+            make = getattr(mod, "build_parser", None)
+            if callable(make):  # its flags parsed twice: once here for the shared checks
+                check_scene_paths(make(prog).parse_args(argv))
             return int(main(argv, prog=prog) or 0)
         sargs = main.make_parser(prog=prog).parse_args(argv)
+        check_scene_paths(sargs)
         run_scene(build, sargs, main.scene_name)
     return 0

@@ -59,14 +59,25 @@ def vertices_text(d) -> str:
 def run(args) -> int:
     from ._progress import TimedLines
     from .cli import UserError
-    from .io import atomic_path, atomic_write, check_output_path, read_balls
+    from .io import atomic_path, atomic_write, check_not_input, check_output_path, read_balls, resolve_output
 
+    if args.balls == "":
+        raise UserError("BALLS: empty path, expected a ball file")
     outs = [("--vertices", args.vertices), ("--neighbors", args.neighbors), ("--output", args.output),
             ("--usd", args.usd)]
-    given = [str(check_output_path(p, flag).resolve()) for flag, p in outs if p]
-    if len(set(given)) < len(given):
-        raise UserError("--vertices, --neighbors, --output and --usd must name different files")
-    if args.usd:
+    outs = [(flag, p) for flag, p in outs if p is not None]  # "" is an error, not "no output"
+    seen = {}
+    for flag, p in outs:
+        check_output_path(p, flag)
+        target, stream = resolve_output(p, flag)
+        if stream:
+            continue  # /dev/null, /dev/stdout or a FIFO may take several outputs in turn
+        if str(target) in seen:
+            raise UserError(f"{flag} and {seen[str(target)]} name the same file {p!r}: give each its own")
+        seen[str(target)] = flag
+    if args.balls is not None:
+        check_not_input(outs, [("BALLS", args.balls)])
+    if args.usd is not None:
         from .usd import SUFFIXES
 
         if not args.usd.lower().endswith(SUFFIXES):
@@ -74,11 +85,11 @@ def run(args) -> int:
     if args.edge_radius is not None and not (np.isfinite(args.edge_radius) and args.edge_radius > 0):
         raise UserError(f"--edge-radius must be positive, got {args.edge_radius!r}")
 
-    if args.balls and args.random is not None:
+    if args.balls is not None and args.random is not None:
         raise UserError("give either BALLS or --random N, not both")
     if args.threads is not None and args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
-    if args.balls:
+    if args.balls is not None:
         centers, radii = read_balls(args.balls)
     elif args.random is not None:
         if args.random < 0:
@@ -95,12 +106,12 @@ def run(args) -> int:
                       progress=lambda msg: lines.show(f"[voronoi] {lines.elapsed():6.1f} s  {msg}"))
     lines.close()
     seconds = time.perf_counter() - t0
-    if args.vertices:
+    if args.vertices is not None:
         atomic_write(args.vertices, vertices_text(d))
-    if args.neighbors:
+    if args.neighbors is not None:
         f = d.faces
         atomic_write(args.neighbors, "".join(f"{i} {j}\n" for i, j in f))
-    if args.output:
+    if args.output is not None:
         with atomic_path(args.output) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(
@@ -121,7 +132,7 @@ def run(args) -> int:
                     neighbor_offsets=d.neighbor_offsets,
                     neighbor_indices=d.neighbor_indices,
                 )
-    if args.usd:
+    if args.usd is not None:
         from .usd import UsdWriter
 
         w = UsdWriter(args.usd, fps=1.0, exact=True, kind="voronoi", edges=True)
