@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from vdswarp._progress import CountLines
-from vdswarp.io import atomic_path, atomic_write, check_output_path
+from vdswarp.io import _same_file, atomic_path, atomic_write, check_output_path
 from vdswarp.scenes._common import (
     SceneArgumentParser,
     interrupted_exit,
@@ -130,12 +130,14 @@ def validate(args) -> str | None:
         raise ValueError(f"--depth-layers must be >= 1, got {args.depth_layers}")
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
-    kind = _output_kind(args.output)
-    if kind:
+    # the paths as given, before Path() drops a trailing slash or "" is taken for "no output"
+    if args.output is not None:
         check_output_path(args.output, "--output")
-    if args.front_csv:
+    if args.front_csv is not None:
         check_output_path(args.front_csv, "--front-csv")
-        if args.output and Path(args.front_csv).resolve() == Path(args.output).resolve():
+    kind = _output_kind(args.output)
+    if args.front_csv:
+        if args.output and _same_file(args.front_csv, args.output):
             raise ValueError("--front-csv and --output name the same file")
     return kind
 

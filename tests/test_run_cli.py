@@ -306,3 +306,16 @@ def test_dam_break_runs_through_vdswarp_run(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
     assert cli.main(["run", "dam_break"]) == 2
     assert "dam_break is an SPH scene" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, message", [(["--output", "x.usd/"], "folder path"), (["--output", ""], "empty path"),
+                                            (["--preview", ""], "empty path")])
+def test_scene_scripts_check_paths_as_given(tmp_path, monkeypatch, capsys, flags, message):
+    """``python scenes/NAME.py`` (the scene's own main, not ``vdswarp run``): Path() dropped the
+    trailing slash (a file named like the folder) and "" meant the default name."""
+    from vdswarp.scenes.plane import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["--balls", "5", "--num-frames", "1", *flags]) == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -167,7 +167,7 @@ def add_common_arguments(p: argparse.ArgumentParser, *, default_frames: int = 60
 def _preview_path(args, out: Path) -> Path | None:
     if args.no_preview:
         return None
-    return Path(args.preview) if args.preview else out.with_suffix(".png")
+    return Path(args.preview) if args.preview is not None else out.with_suffix(".png")
 
 
 def _timings_path(out: Path) -> Path:
@@ -179,14 +179,18 @@ def _validate(args, name):
         raise ValueError(f"--num-frames must be >= 1, got {args.num_frames}")
     if args.checkpoint_every < 0:
         raise ValueError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
-    out = Path(args.output) if args.output else Path(f"{name}.usd")
+    # the text as given (Path drops a trailing slash and turns "" into "."): an empty path or a
+    # folder path is an error, not the default name or a file named like the folder
+    out = check_output_path(args.output if args.output is not None else f"{name}.usd", "--output")
+    if args.preview is not None:
+        check_output_path(args.preview, "--preview")
     if out.suffix.lower() not in (".usd", ".usda"):
         raise ValueError(f"--output must end in .usd or .usda, got {str(out)!r}")
     # every output is checked before the run (the derived ones too): a missing folder is an
     # error, never created
     check_output_path(out, "--output")
     check_output_path(_timings_path(out), "timings file")
-    if args.preview and not args.no_preview and Path(args.preview).suffix.lower() != ".png":
+    if args.preview is not None and not args.no_preview and Path(args.preview).suffix.lower() != ".png":
         raise ValueError(f"--preview must end in .png, got {args.preview!r}")
     preview = _preview_path(args, out)
     if preview is not None:
