@@ -609,3 +609,104 @@ def test_mesh_with_a_nan_vertex_names_it(tmp_path, capsys):
     assert cli_main(["pack", "mesh", str(p), "--radius", "0.1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "vertex 3 has a non-finite coordinate" in err and err.count("\n") == 1
+
+
+# -- units, thin containers with different radii, outputs naming the input ---------------------
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (5.0, 5.0, 5.0), (-3.0, 7.0, 100.0)])
+def test_tangent_spheres_do_not_depend_on_the_unit_of_length(offset):
+    """Three balls of radius s, centres (0,0,0), (2,0,0), (1,sqrt 3,0) (+ offset) times s, and a
+    fixed radius s: two tangent spheres at every scale. A fixed 1e-10 threshold on rows whose w
+    column carries length^2 found none at s <= 1e-6 and one with the offset at s >= 1e6."""
+    base = np.array([[0.0, 0, 0], [2, 0, 0], [1, math.sqrt(3), 0]]) + offset
+    for k in range(-18, 19):
+        s = 10.0 ** (k / 2)
+        A1, B1 = packing._rows_ball(base * s, np.full(3, s))
+        A2, B2 = packing._rows_fix(s, 1)
+        A, B = np.concatenate([A1, A2])[None], np.concatenate([B1, B2])[None]
+        c, t, ok = packing.tangent_spheres(A, B)
+        assert ok.sum() == 2, s
+        d = np.linalg.norm(c[0][:, None, :] - base[None] * s, axis=2)
+        np.testing.assert_allclose(d, 2 * s, rtol=1e-9)
+        np.testing.assert_allclose(t[0], s, rtol=1e-9)
+
+
+@pytest.mark.parametrize("s", [1e-9, 1e6])
+def test_a_scaled_container_packs_the_same_balls(s):
+    """cube --size 2e-8 --rmin 2e-9 --rmax 5e-9 placed 15 balls where --size 20 --rmin 2 --rmax 5
+    places 30; now the packing is the unit one times s (power-of-ten scales: to round-off)."""
+    a = packing.pack(packing.Box(12.0, 12.0, 12.0), rmin=2.0, rmax=4.0)
+    b = packing.pack(packing.Box(12 * s, 12 * s, 12 * s), rmin=2 * s, rmax=4 * s)
+    assert b.stats["count"] == a.stats["count"]
+    np.testing.assert_allclose(b.centers / s, a.centers, atol=1e-9 * 12)
+    np.testing.assert_allclose(b.radii / s, a.radii, rtol=1e-9)
+
+
+def test_scaling_by_a_power_of_2_to_the_14_packs_bit_identically():
+    """Scales 2^(14 k) keep the round-off of every tangent-sphere system (``tangent_spheres``), so
+    even chaotic lowest-first (equal radii) gives the same balls times the scale."""
+    a = packing.pack(packing.Box(20.0, 20.0, 20.0), radius=3.0)
+    for s in (2.0**-28, 2.0**28):
+        b = packing.pack(packing.Box(20 * s, 20 * s, 20 * s), radius=3 * s)
+        np.testing.assert_array_equal(b.centers / s, a.centers)
+
+
+@pytest.mark.parametrize("algorithm", ["V", "VE"])
+@pytest.mark.parametrize("cont, kw, n", [
+    (packing.Box(40.0, 8.0, 8.0), dict(rmin=3.9, rmax=4.0), 5),
+    (packing.Box(2.0, 2.0, 16.0), dict(rmin=0.99, rmax=1.0), 6),
+    (packing.Cylinder(2.0, 16.0), dict(rmin=1.0), 6),
+])
+def test_V_VE_with_different_radii_fill_containers_about_2_rmin_thick(algorithm, cont, kw, n):
+    """Only the inscribed ball was placed (1): no Voronoi vertex lies where a ball of rmin fits a
+    slab or tube about 2 rmin thick. Candidates are now moved there, as for equal radii."""
+    res = packing.pack(cont, algorithm=algorithm, **kw)
+    assert res.stats["count"] >= n
+    assert res.radii.min() >= kw["rmin"] and res.radii.max() <= kw.get("rmax", math.inf)
+    assert _no_overlap(res.centers, res.radii)
+    if isinstance(cont, packing.Box):
+        assert _inside_box(res.centers, res.radii, (cont.lx, cont.ly, cont.lz))
+    else:
+        assert _inside_cylinder(res.centers, res.radii, cont.diameter, cont.height)
+
+
+def test_outputs_never_overwrite_the_input_mesh(tmp_path, capsys):
+    import os
+
+    import trimesh
+
+    mesh = tmp_path / "in.ply"
+    trimesh.creation.box(extents=(4, 4, 4)).export(mesh)
+    before = mesh.read_bytes()
+    (tmp_path / "link.ply").symlink_to(mesh)
+    os.link(mesh, tmp_path / "hard.ply")
+    (tmp_path / "sub").mkdir()
+    for flag, out in [("--output", mesh), ("--stats", mesh), ("--output", tmp_path / "link.ply"),
+                      ("--stats", tmp_path / "hard.ply"), ("--output", tmp_path / "sub" / ".." / "in.ply")]:
+        assert cli_main(["pack", "mesh", str(mesh), "--radius", "1", flag, str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"{flag} " in err and "is the input mesh" in err
+    assert cli_main(["pack", "mesh", str(tmp_path / "link.ply"), "--radius", "1", "--stats", str(mesh)]) == 2
+    assert "is the input mesh" in capsys.readouterr().err
+    assert mesh.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "hard.ply", "in.ply", "link.ply", "sub"]
+
+
+def test_negative_seed_names_the_flag(capsys):
+    assert cli_main(["pack", "cube", "--size", "10", "--radius", "3", "--seed", "-1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed" in err and err.count("\n") == 1
+    with pytest.raises(ValueError, match="seed must be"):
+        packing.pack(packing.Box(10.0, 10.0, 10.0), radius=3.0, seed=-1)
+
+
+@pytest.mark.parametrize("flag", ["--stats", "--plot", "--output"])
+def test_empty_output_paths_are_errors(tmp_path, monkeypatch, capsys, flag):
+    """``--stats ""`` was taken for no stats file (a shell variable left empty went unnoticed)."""
+    from vdswarp import cli
+
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["pack", "cube", "--size", "10", "--radius", "2", flag, ""]) == 2
+    assert "empty path" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

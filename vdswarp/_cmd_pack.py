@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -85,10 +86,10 @@ def _check_output(path):
 
     if path is None:
         return
+    check_output_path(path, "--output")  # (first: an empty or folder path has no suffix to name)
     ext = Path(path).suffix.lower()
     if ext not in (".xyzr", ".txt", ".npz", ".ply", ".usd", ".usda"):
         raise UserError(f"--output {path}: unknown format {ext!r} (use .xyzr, .npz, .ply, .usd or .usda)")
-    check_output_path(path, "--output")
 
 
 def write_ply_spheres(path, centers, radii):
@@ -111,7 +112,7 @@ def write_ply_spheres(path, centers, radii):
 
 def run(a) -> int:
     from . import packing
-    from .io import atomic_write, check_output_path, write_balls
+    from .io import atomic_write, check_not_input, check_output_path, write_balls
 
     if a.plot:
         try:
@@ -121,16 +122,22 @@ def run(a) -> int:
     _check_output(a.output)
     seen = {}
     for flag, path in (("--output", a.output), ("--stats", a.stats), ("--plot", a.plot)):
-        if path:
+        if path is not None:  # ("" is an error there, not "no output")
             if flag != "--output":
                 check_output_path(path, flag)
             key = os.path.realpath(path)
             if key in seen:
                 raise UserError(f"{flag} and {seen[key]} name the same file {path!r}: give each its own")
             seen[key] = flag
+    if a.container == "mesh" and a.path:
+        check_not_input((("--output", a.output), ("--stats", a.stats), ("--plot", a.plot)), (("mesh", a.path),))
     if a.max_balls < 1:
         raise UserError(f"--max-balls must be at least 1, got {a.max_balls}")
+    if a.seed < 0:
+        raise UserError(f"--seed must be a whole number >= 0, got {a.seed}")
     cont = _container(a)
+    for note in getattr(cont, "repairs", ()):
+        print(f"vdswarp: note: {a.path}: {note}", file=sys.stderr)
     res = packing.pack(
         cont, radius=a.radius, rmin=a.rmin, rmax=a.rmax, algorithm=a.algorithm, seed=a.seed,
         max_balls=a.max_balls, quiet=a.quiet,

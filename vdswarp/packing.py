@@ -10,10 +10,14 @@ Algorithms (``algorithm=``):
 
 - ``"V"`` (thesis Algorithms 6.1.1/6.1.2): each iteration builds the diagram of the scaffolding and
   the packed balls; candidates are its vertices (empty spheres tangent to four generators), largest
-  void first. Equal radii: a vertex whose empty sphere holds a ball of radius r, the vertex moved
-  the least into the region where such a ball fits the box or cylinder walls (in a slab exactly 2r
-  thick no vertex lies on the mid-plane); different radii: the ball of radius
-  min(empty radius, wall clearance, rmax) >= rmin.
+  void first. Each vertex is first moved the least into the region where a ball of radius r
+  (different radii: rmin) fits the box or cylinder walls -- in a slab exactly 2r thick, or one
+  thinner than 2 rmax, almost no vertex lies where a ball fits (box 40 x 8 x 8, rmin 3.9, rmax 4:
+  1 ball before the move, 5 after). Equal radii: a moved vertex whose empty sphere holds a ball of
+  radius r; different radii: the ball of radius min(empty radius, wall clearance, rmax) >= rmin at
+  the moved vertex. In a cylinder at most 4 rmin wide the centres touching one ball and the wall
+  are candidates too. Largest void first still leaves gaps in narrow cylinders (D = 2r, H = 20 D:
+  15 balls, the default 20).
 - ``"VE"``: vertices plus the exact points of Voronoi edges where the empty sphere has the wanted
   radius (r, or rmax and rmin), so the new ball touches three balls (the thesis sampled Bezier points).
 - ``"dense"`` (default): tightest fit instead of largest void.
@@ -55,7 +59,20 @@ Algorithms (``algorithm=``):
   candidate's wall clearance is queried once and only its gap to the balls is refitted.
 
 A run that places no ball is an error (``ValueError`` naming the radius and the container's
-largest inscribed ball; for a mesh an estimate on a grid), as is ``max_balls`` < 1.
+largest inscribed ball; for a mesh an estimate on a grid), as is ``max_balls`` < 1. The balls'
+volume never exceeds the container's: a volume fraction above 1 raises ``RuntimeError``.
+
+Units: every tolerance is relative to the container size or dimensionless (the tangent-sphere
+systems are solved in units of their own length, see ``tangent_spheres``), so a container and radii
+scaled by s give the same packing times s, to round-off (tested from 1e-8 to 1e9).
+
+Meshes: inside is where the winding number exceeds 1/2. ``load_mesh`` orients each closed part by
+the even-odd rule -- outward, or inward (a cavity) inside an odd number of other parts -- and
+repairs mixed face winding; every repair is listed in ``stats["mesh_repairs"]`` (the CLI prints
+each as a note). ``container_volume`` is then the enclosed volume (parts less their cavities).
+Refused with an error: open or non-manifold meshes, parts with no consistent winding or no volume,
+and self-intersecting meshes (parts crossing each other, or triangles crossing: an edge of one
+through another that shares no vertex with it) -- their inside and volume are ambiguous.
 
 Mesh scaffolding: zero-radius generators on the surface, half area-uniform and half drawn with
 weight 1/thickness^2 (thickness along the inward normal by ``wp.mesh_query_ray``), so thin parts
@@ -203,11 +220,87 @@ class Cylinder(_Container):
         return q
 
 
+def _group_pairs(keys, vals):
+    """All pairs (i, j), i < j, of ``vals`` that share a key (vectorised; keys (n,), vals (n,))."""
+    o = np.argsort(keys, kind="stable")
+    k, v = keys[o], vals[o]
+    start = np.r_[0, np.nonzero(k[1:] != k[:-1])[0] + 1]
+    size = np.diff(np.r_[start, len(k)])
+    pos = np.arange(len(k)) - np.repeat(start, size)  # rank within the group
+    left = np.repeat(size, size) - pos - 1  # partners after it in its group
+    a = np.repeat(np.arange(len(k)), left)
+    first = np.repeat(np.cumsum(left) - left, left)
+    b = a + 1 + (np.arange(len(a)) - first)
+    return v[a], v[b]
+
+
+def _crossing_faces(v: np.ndarray, faces: np.ndarray):
+    """Pairs of triangles of a mesh that cross each other (an edge of one passes through the
+    other), sharing no vertex; (p, 2) face indices, empty if the surface does not cross itself.
+
+    Candidate pairs share a cell of a uniform grid over the triangles' bounding boxes; each is
+    tested up to round-off by signed volumes: an edge of one strictly crossing the plane of the
+    other through the closed triangle (touching without crossing counts as not crossing). Adjacent
+    triangles (sharing a vertex) are not tested, so a fold at a vertex goes undetected."""
+    tri = v[faces]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    ext = (hi - lo).max(axis=1)
+    span = float((v.max(axis=0) - v.min(axis=0)).max())
+    if span == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    h = max(2.0 * float(np.median(ext)), float(ext.max()) / 16, span * 1e-9)
+    c0 = np.floor((lo - v.min(axis=0)) / h).astype(np.int64)
+    c1 = np.floor((hi - v.min(axis=0)) / h).astype(np.int64)
+    n = c1 - c0 + 1
+    cnt = n.prod(axis=1)
+    f = np.repeat(np.arange(len(faces)), cnt)
+    r = np.arange(len(f)) - np.repeat(np.cumsum(cnt) - cnt, cnt)  # index of the cell in its box
+    nf = n[f]
+    cell = c0[f] + np.column_stack([r % nf[:, 0], (r // nf[:, 0]) % nf[:, 1], r // (nf[:, 0] * nf[:, 1])])
+    m = c1.max(axis=0) + 1
+    key = (cell[:, 0] * m[1] + cell[:, 1]) * m[2] + cell[:, 2]
+    i, j = _group_pairs(key, f)
+    p = np.unique(np.minimum(i, j) * len(faces) + np.maximum(i, j))
+    i, j = p // len(faces), p % len(faces)
+    keep = (lo[i] <= hi[j]).all(axis=1) & (lo[j] <= hi[i]).all(axis=1)
+    keep &= ~(faces[i][:, :, None] == faces[j][:, None, :]).any(axis=(1, 2))
+    i, j = i[keep], j[keep]
+    eps = 1e-12 * np.maximum(ext[i], ext[j]) ** 3  # relative to the pair's size
+
+    def orient(a, b, c, d):
+        return np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a))
+
+    def edge_crosses(ti, tj):
+        """Whether an edge of triangles ti crosses the triangles tj (both (p, 3, 3))."""
+        a, b, c = tj[:, 0], tj[:, 1], tj[:, 2]
+        hit = np.zeros(len(ti), dtype=bool)
+        for e0, e1 in ((0, 1), (1, 2), (2, 0)):
+            p, q = ti[:, e0], ti[:, e1]
+            s1, s2 = orient(a, b, c, p), orient(a, b, c, q)
+            o1, o2, o3 = orient(p, q, a, b), orient(p, q, b, c), orient(p, q, c, a)
+            apart = ((s1 > eps) & (s2 < -eps)) | ((s1 < -eps) & (s2 > eps))
+            # through the closed triangle: an edge piercing another's edge crosses the surface too
+            same = ((o1 >= -eps) & (o2 >= -eps) & (o3 >= -eps)) | ((o1 <= eps) & (o2 <= eps) & (o3 <= eps))
+            hit |= apart & same
+        return hit
+
+    x = edge_crosses(tri[i], tri[j]) | edge_crosses(tri[j], tri[i])
+    return np.column_stack([i[x], j[x]])
+
+
 class MeshContainer(_Container):
     """A closed triangle mesh (kept in its own coordinates, times ``scale``).
 
+    Inside is where the winding number of the oriented mesh exceeds 1/2. ``load_mesh`` orients
+    every closed part by the even-odd rule (outward, or inward inside an odd number of other parts:
+    a cavity) and lists what it changed in ``repairs`` (also ``stats["mesh_repairs"]``; the CLI
+    prints one note per repair). ``volume`` is the enclosed volume (the signed volume of the
+    oriented mesh: parts plus their cavities).
+
     Raises:
-        ValueError: if the file cannot be read or the mesh is not closed (inside undefined).
+        ValueError: if the file cannot be read, the mesh is not closed (inside undefined), has no
+            consistent orientation (a part without consistent winding or volume, parts crossing
+            each other: a self-intersecting mesh), or encloses no volume.
     """
 
     def __init__(self, path, *, scale: float = 1.0):
@@ -224,13 +317,25 @@ class MeshContainer(_Container):
                 "edges): packing needs a closed mesh (an open or non-manifold surface has no inside); "
                 "repair it first, e.g. close the holes in MeshLab"
             )
+        v = np.asarray(self.mesh.vertices, dtype=np.float64)
+        crossing = _crossing_faces(v, np.asarray(self.mesh.faces))
+        if len(crossing):
+            i, j = (int(k) + 1 for k in crossing[0])
+            raise ValueError(
+                f"{path}: mesh is self-intersecting ({len(crossing)} pairs of triangles cross, e.g. faces "
+                f"{i} and {j} after merging vertices): its inside and volume are ambiguous; repair it first "
+                "(e.g. a boolean union in MeshLab or Blender)"
+            )
         self.path = str(path)
         self.scale = float(scale)
         self.planes = np.zeros((0, 4))
         v = np.asarray(self.mesh.vertices, dtype=np.float64)
         self.lo, self.hi = v.min(0), v.max(0)
         self.size = float(np.linalg.norm(self.hi - self.lo))
+        self.repairs = list(self.mesh.metadata.get("mesh_repairs", []))
         self.volume = float(self.mesh.volume)
+        if not self.volume > 0:  # oriented by load_mesh: parts outward, cavities inward
+            raise ValueError(f"{path}: the mesh encloses no volume ({self.volume:g}): nothing to pack")
         self._points = wp.array(v.astype(np.float32), dtype=wp.vec3, device="cpu")
         self._faces = wp.array(np.asarray(self.mesh.faces, dtype=np.int32).reshape(-1), dtype=int, device="cpu")
         self.wp_mesh = wp.Mesh(points=self._points, indices=self._faces, support_winding_number=True)
@@ -362,6 +467,19 @@ def tangent_spheres(A: np.ndarray, B: np.ndarray):
     A ball (c, r) touched from outside gives ``w - 2 c.x - 2 r t = r^2 - |c|^2``; a plane
     ``n.x >= d`` touched from inside gives ``n.x - t = d``; a fixed radius gives ``t = t0``.
 
+    The w column carries length^2 where x and t carry length, so a fixed threshold on the rows
+    depends on the unit of length (at 1e-6 no root was found, at 1e6 one). Each system is therefore
+    solved in units of its own length: w is replaced by w' = w / L, with L a power of two, which is
+    exactly the system scaled by 1/L solved with L = 1; the thresholds below (null vector,
+    conditioning, the vanishing quadratic term) are then relative, and the candidates of a system
+    scaled by s are those of the unscaled one times s (tested over s = 1e-9 ... 1e9, offsets
+    included). L = 2^(14 k) brings the largest length a ball row holds, ell = |(2c, 2r)|, into
+    [2^-4, 2^10), where L = 1 is accurate: so the usual sizes keep L = 1 and their packings stay
+    bit-identical (lowest-first is chaotic in round-off: L = the power of two nearest ell moves one
+    ball of the 60-cube, r = 3, by 1e-4 and the count goes from 1169 to 1083), and a container
+    scaled by 2^(14 k) packs bit-identically; other scale factors change the round-off, and with it
+    equal-radii lowest-first counts by a few percent (60-cube at 1e-9: 1077), not its candidates.
+
     Args:
         A: (N, 4, 5) rows; B: (N, 4) right-hand sides.
 
@@ -373,6 +491,13 @@ def tangent_spheres(A: np.ndarray, B: np.ndarray):
     tt = np.full((N, 2), np.nan)
     if N == 0:
         return cen, tt, np.zeros((N, 2), dtype=bool)
+    aw = np.abs(A[:, :, 4])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ell = np.where(aw > 0, np.linalg.norm(A[:, :, :4], axis=2) / aw, 0.0).max(axis=1)
+    ok_ell = (ell > 0) & np.isfinite(ell)
+    L = np.exp2(14.0 * np.floor((np.log2(np.where(ok_ell, ell, 1.0)) + 4.0) / 14.0))
+    A = A.copy()
+    A[:, :, 4] *= L[:, None]  # unknown w' = w / L: all five columns in units of length
     scale = np.linalg.norm(A, axis=2)  # row norms
     An = A / scale[:, :, None]
     Bn = B / scale
@@ -394,14 +519,15 @@ def tangent_spheres(A: np.ndarray, B: np.ndarray):
     x0, t0, w0 = u0[:, :3], u0[:, 3], u0[:, 4]
     x1, t1, w1 = u1[:, :3], u1[:, 3], u1[:, 4]
     a = (x1 * x1).sum(1) - t1 * t1
-    b = 2.0 * ((x0 * x1).sum(1) - t0 * t1) - w1
-    c = (x0 * x0).sum(1) - t0 * t0 - w0
+    b = 2.0 * ((x0 * x1).sum(1) - t0 * t1) - L * w1  # |x|^2 - t^2 = L w' along u0 + s u1
+    c = (x0 * x0).sum(1) - t0 * t0 - L * w0
     disc = b * b - 4 * a * c
     real = good & (disc >= 0)
     sq = np.sqrt(np.where(real, disc, 0.0))
     q = -0.5 * (b + np.where(b >= 0, sq, -sq))
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.stack([np.where(np.abs(a) > 1e-14 * np.abs(q), q / a, np.nan), c / q], axis=1)
+        # a is dimensionless, q a length: the root q / a is dropped beyond 1e14 L
+        s = np.stack([np.where(np.abs(a) * L > 1e-14 * np.abs(q), q / a, np.nan), c / q], axis=1)
     s[~real] = np.nan
     cen = x0[:, None, :] + s[:, :, None] * x1[:, None, :]
     tt = t0[:, None] + s * t1[:, None]
@@ -450,9 +576,10 @@ def _cylinder_fixed_t(circ_m, circ_n, circ_h, rho0, samples=72, iters=48):
     return p, ci
 
 
-def _cylinder_over_ball(cb, rho0, r):
+def _cylinder_over_ball(cb, rho0, r, rb=None):
     """Lowest centre above the ball at ``cb`` (3,) that touches it and the cylinder wall (centres at
     distance ``rho0`` = R - r from the z axis), or none (0, 3) where the wall is too far for that.
+    The ball at ``cb`` has radius ``rb`` (default r).
 
     The centres at 2r from ``cb`` on the wall form a curve; its lowest point above the ball lies
     diametrically across the axis (horizontal distance rho0 + rho_b, largest). Narrow cylinders
@@ -460,7 +587,7 @@ def _cylinder_over_ball(cb, rho0, r):
     (D = 2r: a stack on the axis; D = 4r: the bottom layer's second ball, a tangential double root
     that ``_cylinder_fixed_t`` misses)."""
     rho_b = math.hypot(cb[0], cb[1])
-    h2 = 4 * r * r - (rho0 + rho_b) ** 2
+    h2 = (4 * r * r if rb is None else (r + rb) ** 2) - (rho0 + rho_b) ** 2
     if h2 < 0:
         return np.zeros((0, 3))
     phi = math.atan2(cb[1], cb[0]) + math.pi
@@ -472,13 +599,14 @@ def _narrow_cylinder(container, r) -> bool:
     return isinstance(container, Cylinder) and container.cyl_radius <= 2 * r * (1 + 1e-12)
 
 
-def _cylinder_stack_candidates(container, balls_c, r):
-    """Centres (k, 3) touching one of the balls ``balls_c`` (k, 3) and the wall of a narrow
-    cylinder, the lowest above and the highest below each (:func:`_cylinder_over_ball`)."""
+def _cylinder_stack_candidates(container, balls_c, r, balls_r=None):
+    """Centres (k, 3) of balls of radius r touching one of the balls ``balls_c`` (k, 3) (radii
+    ``balls_r``, default r) and the wall of a narrow cylinder, the lowest above and the highest
+    below each (:func:`_cylinder_over_ball`)."""
     rho0 = max(container.cyl_radius - r, 0.0)
     out = []
-    for cb in balls_c:
-        up = _cylinder_over_ball(cb, rho0, r)
+    for i, cb in enumerate(balls_c):
+        up = _cylinder_over_ball(cb, rho0, r, None if balls_r is None else float(balls_r[i]))
         if len(up):
             down = up.copy()
             down[:, 2] = 2 * cb[2] - up[:, 2]
@@ -883,7 +1011,7 @@ class _BallIndex:
             self.r = wp.array(radii, dtype=wp.float64, device="cpu")
             self.grid = wp.HashGrid(64, 64, 64, device="cpu")
             self._pts = wp.array(centers.astype(np.float32), dtype=wp.vec3, device="cpu")  # the grid keeps a view
-            self.grid.build(self._pts, max(self.rmax, 1e-6) * 2)
+            self.grid.build(self._pts, self.rmax * 2)  # radii are positive (>= 1e-7 of the size)
 
     def gap(self, P, cap):
         """min_j |p - c_j| - r_j, capped at ``cap`` (array or scalar)."""
@@ -892,7 +1020,7 @@ class _BallIndex:
         if self.n == 0 or len(P) == 0:
             return cap
         out = wp.zeros(len(P), dtype=wp.float64, device="cpu")
-        search = (cap + self.rmax) * 1.0001 + 1e-6
+        search = (cap + self.rmax) * 1.0001  # the float32 search radius, with room for its round-off
         wp.launch(
             KP.min_gap_to_balls,
             len(P),
@@ -918,7 +1046,7 @@ class _BallIndex:
             return cap, np.full(len(P), -1, dtype=np.int64)
         out = wp.zeros(len(P), dtype=wp.float64, device="cpu")
         idx = wp.zeros(len(P), dtype=int, device="cpu")
-        search = (cap + self.rmax) * 1.0001 + 1e-6
+        search = (cap + self.rmax) * 1.0001  # the float32 search radius, with room for its round-off
         wp.launch(
             KP.nearest_ball_gap,
             len(P),
@@ -1268,10 +1396,11 @@ def _pack_batched(
                     _, pts = d.edge_points_at_radius(tr, enew)
                     cand.append(pts)
                     cur["found"] += len(pts)
-        if equal and algorithm != "dense" and _narrow_cylinder(container, rmin):
+        if algorithm != "dense" and _narrow_cylinder(container, rmin):
             # a ball in a cylinder at most 4r wide may touch only the ball below (or above) and the
-            # wall: no Voronoi vertex or edge point is such a centre
-            w = _cylinder_stack_candidates(container, balls_c[max(n_old - m, 0):], rmin)
+            # wall: no Voronoi vertex or edge point is such a centre (different radii: a ball of rmin)
+            new_b = slice(max(n_old - m, 0), None)
+            w = _cylinder_stack_candidates(container, balls_c[new_b], rmin, None if equal else balls_r[new_b])
             cand.append(w)
             cur["found"] += len(w)
         if algorithm == "dense" and not is_mesh:
@@ -1289,10 +1418,14 @@ def _pack_batched(
         n_old = len(gens_r)
         if len(Pn) == 0 and len(pool) == 0:
             break
-        Pn = np.unique(np.round(Pn, 12), axis=0) if len(Pn) < 2_000_000 else Pn
-        if equal and not is_mesh and algorithm != "dense":
+        if len(Pn) < 2_000_000:
+            # duplicates to 1e-12 (as ever for sizes >= 1: finer than a float there from ~1e4 on), and
+            # to 1e-12 of the size below 1 (1e-12 was 5e-5 of a 2e-8 cube)
+            Pn = np.unique(np.round(Pn, max(12, 12 - math.floor(math.log10(size)))), axis=0)
+        if not is_mesh and algorithm != "dense":
             # a vertex or edge point off the slab's mid-plane never fits a ball in a slab exactly 2r
-            # thick: move each candidate the least to where a ball of radius r fits the walls
+            # thick (or 2 rmin thick, or less than 2 rmax): move each candidate the least to where a
+            # ball of radius rmin fits the walls (those where it already fits stay where they are)
             Pn = container.clip_centres(Pn, rmin)
         index = _BallIndex(balls_c, balls_r)
         # the wall does not move: a candidate's clearance is queried once, when it is found
@@ -1462,9 +1595,10 @@ def pack(
         histogram and per-iteration counts (found, outside, tested, accepted; thesis Fig. 7.2).
 
     Raises:
-        ValueError: for bad radii, an unknown algorithm, max_balls < 1, a container smaller than a
-            ball, or a run that placed no ball (the message names the radius and the largest
-            inscribed ball).
+        ValueError: for bad radii, an unknown algorithm, max_balls < 1, a negative seed, a
+            container smaller than a ball, or a run that placed no ball (the message names the
+            radius and the largest inscribed ball).
+        RuntimeError: if the balls' volume exceeds the container's (a bug: never silently).
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
@@ -1472,6 +1606,8 @@ def pack(
         raise ValueError(f"max_balls must be a whole number >= 1, got {max_balls!r}")
     if not isinstance(container, (Box, Cylinder, MeshContainer)):
         raise ValueError(f"container must be a Box, Cylinder or MeshContainer, got {type(container).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a whole number >= 0, got {seed!r}")
     rmin, rmax = _check_radii(container, radius, rmin, rmax)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -1498,6 +1634,13 @@ def pack(
         raise ValueError(_no_ball_message(container, rmin, algorithm))
     secs = time.perf_counter() - t0
     vol = float((4.0 / 3.0) * np.pi * (Rr**3).sum())
+    if not vol <= container.volume * (1 + 1e-9):
+        # balls that are inside and do not overlap cannot fill more than the container: a broken
+        # container volume (a mesh whose enclosed volume was misjudged) or a validity bug
+        raise RuntimeError(
+            f"volume fraction {vol / container.volume:.6g} > 1: {len(Rr)} balls of total volume {vol:.6g} in "
+            f"a container of volume {container.volume:.6g} ({container.describe()}); please report this"
+        )
     lo, hi = float(Rr.min()), float(Rr.max())  # at least one ball (checked above)
     counts, edges = np.histogram(Rr, bins=histogram_bins if hi > lo else 1, range=(lo, hi if hi > lo else lo + 1e-12))
     stats = {
@@ -1516,4 +1659,6 @@ def pack(
         "radius_histogram": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
         "iterations": rows,
     }
+    if isinstance(container, MeshContainer):
+        stats["mesh_repairs"] = list(container.repairs)
     return PackResult(np.ascontiguousarray(C, dtype=np.float64), np.ascontiguousarray(Rr, dtype=np.float64), scaffold, stats)

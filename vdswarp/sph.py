@@ -243,6 +243,144 @@ def _edge_defects(faces: np.ndarray) -> tuple[int, int]:
     return int((counts == 1).sum()), int((counts > 2).sum())
 
 
+def _edge_pairs(faces: np.ndarray):
+    """The two faces of every edge of a closed manifold triangle list (n, 3).
+
+    Returns (fa, fb, same), each (n * 3 / 2,): the faces on either side of each edge and whether
+    they run it in the same direction (windings that disagree)."""
+    d = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # directed edges, 3 per face
+    s = np.sort(d, axis=1)
+    o = np.lexsort((s[:, 1], s[:, 0])).reshape(-1, 2)  # each edge exactly twice (closed, manifold)
+    i, j = o[:, 0], o[:, 1]
+    return i // 3, j // 3, d[i, 0] == d[j, 0]
+
+
+def _orient_parts(n: int, fa, fb, same):
+    """Connected parts and a consistent winding of each: union-find with parity over the face
+    adjacency, vectorised (each round hooks every root to its smallest neighbouring root, then
+    pointer jumping), so a mixed winding is repaired without a Python loop over faces.
+
+    Returns (part (n,) a root face per face, flip (n,) bool faces to reverse so that every part is
+    wound consistently, orientable: False if some part admits no consistent winding)."""
+    parent = np.arange(n)
+    par = np.zeros(n, dtype=bool)  # flip of a face relative to its parent
+    while True:
+        while True:  # pointer jumping: parent becomes the root, par the flip relative to it
+            pp = parent[parent]
+            if np.array_equal(pp, parent):
+                break
+            par = par ^ par[parent]
+            parent = pp
+        ra, rb = parent[fa], parent[fb]
+        m = ra != rb
+        if not m.any():
+            break
+        p = same[m] ^ par[fa[m]] ^ par[fb[m]]  # relative flip of the two roots
+        hi, lo = np.maximum(ra[m], rb[m]), np.minimum(ra[m], rb[m])
+        o = np.lexsort((lo, hi))
+        hi, lo, p = hi[o], lo[o], p[o]
+        first = np.r_[True, hi[1:] != hi[:-1]]
+        parent[hi[first]] = lo[first]
+        par[hi[first]] = p[first]
+    return parent, par, bool(np.all((par[fa] ^ par[fb]) == same))
+
+
+def _winding_numbers(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Generalised winding numbers of points (p, 3) about a closed triangle surface (t, 3, 3):
+    solid angles of van Oosterom and Strackee (1983); 1 inside an outward surface, 0 outside."""
+    w = np.zeros(len(points))
+    step = max(1, 400_000 // max(len(tri), 1))
+    for s in range(0, len(points), step):
+        p = points[s : s + step, None, :]
+        a, b, c = tri[None, :, 0] - p, tri[None, :, 1] - p, tri[None, :, 2] - p
+        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+        det = np.einsum("ijk,ijk->ij", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ijk,ijk->ij", a, b) * lc + np.einsum("ijk,ijk->ij", b, c) * la
+               + np.einsum("ijk,ijk->ij", c, a) * lb)
+        w[s : s + step] = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
+    return w
+
+
+def _orient_closed(v: np.ndarray, faces: np.ndarray, name: str):
+    """Orient a closed manifold mesh so that its winding number is 1 inside and 0 outside.
+
+    Each connected part is wound consistently, then made to face outward if it lies inside an
+    even number of other parts and inward (a cavity) if odd: the even-odd rule of the parts,
+    whatever their orientation in the file (a box holding an inward box stays hollow; a box holding
+    an outward box becomes hollow too). Refused: a part with no consistent winding or no volume,
+    and parts that cross each other (points of one both inside and outside another: sample
+    vertices and face centroids, so a crossing none of them sees goes undetected).
+
+    Args:
+        v: vertices (m, 3); faces: (n, 3) of a closed manifold mesh; name: for the messages.
+
+    Returns:
+        (faces (n, 3), repairs: one line per repair, empty if the mesh was already oriented so).
+
+    Raises:
+        ValueError: naming the file, when no consistent orientation exists.
+    """
+    n = len(faces)
+    fa, fb, same = _edge_pairs(faces)
+    root, flip, orientable = _orient_parts(n, fa, fb, same)
+    if not orientable:
+        raise ValueError(f"{name}: mesh is not orientable (no consistent face winding exists, as on a "
+                         "Klein bottle): it has no inside")
+    _, part = np.unique(root, return_inverse=True)
+    k = int(part.max()) + 1
+    size = np.bincount(part, minlength=k)
+    of = np.where(flip[:, None], faces[:, ::-1], faces)  # consistent within each part
+    tri = v[of]
+    cen = np.zeros((k, 3))
+    np.add.at(cen, part, tri.mean(axis=1))
+    cen /= size[:, None]
+    t = tri - cen[part][:, None, :]
+    vol = np.bincount(part, weights=np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])) / 6.0,
+                      minlength=k)
+    lo = np.full((k, 3), np.inf)
+    hi = np.full((k, 3), -np.inf)
+    np.minimum.at(lo, part, tri.min(axis=1))
+    np.maximum.at(hi, part, tri.max(axis=1))
+    ext = (hi - lo).max(axis=1)
+    flat = np.nonzero(np.abs(vol) <= 1e-12 * ext**3)[0]
+    if len(flat):
+        raise ValueError(f"{name}: a closed part of the mesh ({size[flat[0]]} faces) encloses no volume: "
+                         "its inside is undefined")
+    depth = np.zeros(k, dtype=int)  # the number of other parts that hold a part
+    for i in range(k if k > 1 else 0):
+        fi = np.nonzero(part == i)[0]
+        fs = fi[:: max(1, len(fi) // 2000)]  # vertices and centroids of at most ~2000 faces
+        pts = np.concatenate([v[np.unique(of[fs])], tri[fs].mean(axis=1)])
+        near = ~((hi[i] < lo).any(axis=1) | (hi < lo[i]).any(axis=1))  # bounding boxes that meet
+        near[i] = False
+        for j in np.nonzero(near)[0]:
+            w = np.sign(vol[j]) * _winding_numbers(pts, tri[part == j])
+            inside, outside = int((w > 0.75).sum()), int((w < 0.25).sum())
+            if inside and outside:
+                raise ValueError(
+                    f"{name}: mesh is self-intersecting (two of its {k} closed parts cross each other): "
+                    "its inside is undefined; repair it first (e.g. a boolean union in MeshLab or Blender)"
+                )
+            depth[i] += inside > 0
+    turn = np.sign(vol) != np.where(depth % 2 == 0, 1.0, -1.0)  # parts to reverse as a whole
+    final = flip ^ turn[part]
+    c = np.bincount(part, weights=flip, minlength=k).astype(int)
+    mixed = (c > 0) & (c < size)  # parts whose faces disagreed in the file
+    r = np.bincount(part, weights=final, minlength=k).astype(int)
+    repairs = []
+    if mixed.any():
+        repairs.append(f"reversed {int(r[mixed].sum())} of {n} faces whose winding disagreed with their "
+                       "neighbours'")
+    t_out, t_in = int((turn & ~mixed & (depth % 2 == 0)).sum()), int((turn & ~mixed & (depth % 2 == 1)).sum())
+    if t_out:
+        repairs.append("turned the inside-out mesh outward" if k == 1
+                       else f"turned {t_out} inside-out closed part(s) of {k} outward")
+    if t_in:
+        repairs.append(f"turned {t_in} closed part(s) lying inside another to face inward (cavities: "
+                       "even-odd rule)")
+    return np.where(final[:, None], faces[:, ::-1], faces), repairs
+
+
 def load_mesh(
     source,
     *,
@@ -254,7 +392,10 @@ def load_mesh(
     """Load and validate a triangle mesh (OBJ/PLY/STL/OFF via trimesh, or a ``trimesh.Trimesh``).
 
     Vertices are merged by position (OBJ files split them by normal), degenerate faces dropped, and
-    a closed mesh is oriented outward (consistent winding, positive volume).
+    a closed mesh is oriented so that its winding number is 1 inside and 0 outside: each connected
+    part wound consistently and facing outward, or inward where it lies inside an odd number of
+    other parts (a cavity; the even-odd rule, see ``_orient_closed``). What was changed is listed,
+    one line per repair, in ``mesh.metadata["mesh_repairs"]`` (empty when nothing was).
 
     Args:
         source: a path or a ``trimesh.Trimesh``.
@@ -267,8 +408,9 @@ def load_mesh(
         A ``trimesh.Trimesh``.
 
     Raises:
-        ValueError: naming the file when it cannot be read, has no triangles, or (with
-            ``require_closed``) has boundary or non-manifold edges.
+        ValueError: naming the file when it cannot be read, has no triangles, (with
+            ``require_closed``) has boundary or non-manifold edges, or is closed but cannot be
+            oriented (a part with no consistent winding or no volume, parts crossing each other).
     """
     import trimesh
 
@@ -325,11 +467,13 @@ def load_mesh(
             "inside/outside is undefined, so mesh_side 'outside'/'inside' cannot use it "
             "(repair it, or use mesh_side='two-sided' for an open shell)"
         )
+    repairs = []
     if closed:
-        if not mesh.is_winding_consistent:
-            trimesh.repair.fix_winding(mesh)
-        if mesh.volume < 0.0:
-            mesh.invert()
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        faces, repairs = _orient_closed(v, np.asarray(mesh.faces), name)
+        if repairs:
+            mesh = trimesh.Trimesh(np.asarray(mesh.vertices), faces, process=False)
+    mesh.metadata["mesh_repairs"] = repairs
     return mesh
 
 
