@@ -730,12 +730,20 @@ def _to_frame(d: Diagram, o: np.ndarray, s: float) -> Diagram:
                    vertex_centers=(d.vertex_centers - o) / s, vertex_radii=d.vertex_radii / s)
 
 
-def _from_frame(d: Diagram, o: np.ndarray, s: float, c: np.ndarray, r: np.ndarray) -> Diagram:
-    """A diagram computed in the frame (o, s), in the caller's coordinates (balls ``c, r``)."""
+def _in_frame(c: np.ndarray, r: np.ndarray, t_start: float, run) -> Diagram | None:
+    """``run(o, s)`` (the work on the balls moved into their local frame, :func:`_frame`) with
+    the result put back in the caller's coordinates (balls ``c, r``); None when the balls need
+    no frame (the caller works on them as they are)."""
+    fr = _frame(c, r)
+    if fr is None:
+        return None
+    o, s = fr
+    d = run(o, s)
     d.centers = c
     d.radii = r
     d.vertex_centers = d.vertex_centers * s + o
     d.vertex_radii = d.vertex_radii * s
+    d.seconds = time.perf_counter() - t_start
     return d
 
 
@@ -762,11 +770,9 @@ def build(centers, radii, *, device: str | None = "cpu", threads: int | None = N
     n = len(r)
     if n == 0:
         return _finish_empty(c, r, t_start, device)
-    fr = _frame(c, r)
-    if fr is not None:
-        o, s = fr
-        d = _from_frame(build((c - o) / s, r / s, device=device, threads=threads, progress=progress), o, s, c, r)
-        d.seconds = time.perf_counter() - t_start
+    d = _in_frame(c, r, t_start, lambda o, s: build((c - o) / s, r / s, device=device, threads=threads,
+                                                    progress=progress))
+    if d is not None:
         return d
     threads = _resolve_threads(threads, device)
     # work on the balls sorted along the grid (cache locality), report in the caller's order
@@ -1704,11 +1710,8 @@ def insert(d: Diagram, new_centers, new_radii) -> Diagram:
     n0 = d.num_balls
     if len(nr) == 0:
         return d
-    fr = _frame(c, r)
-    if fr is not None:
-        o, s = fr
-        out = _from_frame(insert(_to_frame(d, o, s), (nc - o) / s, nr / s), o, s, c, r)
-        out.seconds = time.perf_counter() - t_start
+    out = _in_frame(c, r, t_start, lambda o, s: insert(_to_frame(d, o, s), (nc - o) / s, nr / s))
+    if out is not None:
         return out
     if n0 == 0 or len(d.vertex_radii) == 0 or (d.vertex_degree > 4).any():
         return build(c, r, device=d.device, threads=d.threads)
@@ -1764,11 +1767,8 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
     r = d.radii if new_radii is None else new_radii
     c, r = validate_balls(new_centers, r, source="update")
     t_start = time.perf_counter()
-    fr = _frame(c, r)
-    if fr is not None:
-        o, s = fr
-        out = _from_frame(_update(_to_frame(d, o, s), (c - o) / s, r / s), o, s, c, r)
-        out.seconds = time.perf_counter() - t_start
+    out = _in_frame(c, r, t_start, lambda o, s: _update(_to_frame(d, o, s), (c - o) / s, r / s))
+    if out is not None:
         return out
     # degenerate vertices (five or more balls on one empty sphere): which of their quadruples the
     # tracing reaches, and so their zero-length arcs and edges, depends on the order of the work;
