@@ -109,7 +109,8 @@ def first_contact_toi(
     tau: wp.array(dtype=wp.float64),
     tau_ball: wp.array(dtype=wp.float64),
 ):
-    """Step 4a, per pair: overlapping at the end of the motion (float32 positions, depth > ``tol``)?
+    """Step 4a, per pair: overlapping at the end of the motion (float32 positions, depth > ``tol``),
+    or through each other on the way (the linear relative motion comes closer than contact)?
 
     Then ``tau[k]`` in [0, 1] is the time of impact of the linear motions ``p -> x1`` at distance
     ``r_i + r_j + gap`` (0 when the pair starts closer than that), and ``tau_ball`` gets the
@@ -118,11 +119,6 @@ def first_contact_toi(
     k = wp.tid()
     i = pairs[k][0]
     j = pairs[k][1]
-    ov = r[i] + r[j] - wp.length(round32(x1[i]) - round32(x1[j]))
-    if ov <= tol:
-        active[k] = 0
-        return
-    active[k] = 1
     zero = wp.float64(0.0)
     q0 = p[i] - p[j]
     w = (x1[i] - p[i]) - (x1[j] - p[j])
@@ -130,6 +126,19 @@ def first_contact_toi(
     c = wp.dot(q0, q0) - s * s
     b = wp.dot(q0, w)
     a = wp.dot(w, w)
+    ov = r[i] + r[j] - wp.length(round32(x1[i]) - round32(x1[j]))
+    hit = ov > tol
+    if not hit and c > zero and b < zero and a > zero:
+        # apart at both ends but through each other in between (tunnelling: two balls 10 m/s
+        # head-on swapped sides with no contact): the nearest point of the relative motion is
+        # inside contact
+        qm = q0 + w * wp.min(-b / a, wp.float64(1.0))
+        rc = r[i] + r[j] - tol
+        hit = wp.dot(qm, qm) < rc * rc
+    if not hit:
+        active[k] = 0
+        return
+    active[k] = 1
     den = -b + wp.sqrt(wp.max(b * b - a * c, zero))
     t = zero
     if c > zero and den > zero:

@@ -292,3 +292,37 @@ def test_energy_cap_takes_the_gain_from_the_moved_balls_only():
     # no gain: nothing changes
     v4, removed = cap_energy(p, v0, x1, v0 * 0.5, x1, m, g)
     assert removed == 0.0 and (v4 == v0 * 0.5).all()
+
+
+def test_fast_balls_do_not_pass_through_each_other():
+    """Two balls 10 m/s head-on, 40 mm per step against 4 mm diameters, in zero gravity: they swapped
+    sides with no contact (only pairs overlapping at the end of the motion were contacts)."""
+    box = ((-0.02, -0.02, 0.0), (0.02, 0.02, 0.04))
+    model = SPHModel(granular_sph_params(0.002, gravity=(0, 0, 0)), box=box, device="cpu")
+    state = model.state([[-0.01, 0, 0.01], [0.01, 0, 0.01]], radii=0.002, velocities=[[10.0, 0, 0], [-10.0, 0, 0]])
+    solver = GranularSolver(model, GranularParams(restitution=1.0, friction=0.0))
+    stats = solver.step(state, 0.004)
+    x = state.positions.numpy().astype(np.float64)
+    v = state.velocities.numpy()
+    assert stats["contacts"] >= 1
+    assert x[0, 0] < x[1, 0] - 0.004 * (1 - 1e-6)  # still in order, not overlapping
+    assert v[0, 0] < 0 < v[1, 0]  # bounced
+
+
+def test_a_lattice_as_wide_as_its_box_is_not_frozen():
+    """A touching lattice that fits the box exactly has no room for the separation's gap per
+    contact: every step reverted nearly every ball to its start (frozen). Brute force: no overlap
+    beyond 1e-6 r_min, no revert, the pile moves."""
+    rad = 0.005
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(6), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+    x0 = g * 2 * rad + np.array([rad - 0.03, rad - 0.03, rad])
+    model = SPHModel(granular_sph_params(rad), box=((-0.03, -0.03, 0.0), (0.03, 0.03, 0.1)), device="cpu")
+    state = model.state(x0, radii=rad)
+    solver = GranularSolver(model, GranularParams())
+    for _ in range(2):
+        stats = solver.step(state, 0.004)
+        assert stats["reverted"] == 0
+        x = state.positions.numpy().astype(np.float64)
+        d = np.linalg.norm(x[:, None] - x[None], axis=2) + np.eye(len(x))
+        assert (2 * rad - d).max() <= 1e-6 * rad
+    assert np.abs(x - x0).max() > 1e-5

@@ -13,7 +13,9 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    diagram lives on the CPU, so the pairs never leave it):
 
    a. *first contact* (``first_contact_toi`` / ``_owner`` / ``_move``, one thread per pair, then per
-      ball): every candidate pair with ``d < r_i + r_j`` gets the time of impact ``tau`` of the
+      ball): every candidate pair with ``d < r_i + r_j`` at the end of the motion, or whose linear
+      relative motion passes closer than contact on the way (fast balls through each other: two
+      balls at 10 m/s head-on swapped sides unseen), gets the time of impact ``tau`` of the
       step's motion (the point C where the balls touch, Figure 6.11); each ball takes its earliest
       contact (atomic min over its pairs), moves back along its motion to it,
       ``x = p + tau (x_1 - p)``, and the rest of its motion is projected on the contact's tangent
@@ -66,7 +68,9 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    between two overlapping balls, so they share no face; seen in the landing 10,000-ball
    cylinder scene, 0 in the small test scenes; ``stats["new_pairs"]``: contacts the resolution's
    own moves made) and 4b-4c run again (up to
-   ``max_outer`` rounds). Balls that cannot be separated return to their start positions
+   ``max_outer`` rounds; the second half of them aims at contact instead of the ``gap``, which a
+   lattice exactly as wide as its box has no room for: it was reverted every step). Balls that
+   cannot be separated return to their start positions
    (``stats["reverted"]``), which were overlap-free, so the step always ends with no overlap
    beyond tolerance as long as it started without one.
 6. ``to_device``: positions and velocities back; then the energy cap (``GranularParams.energy_cap``,
@@ -836,13 +840,16 @@ class GranularSolver:
                     pairs = np.concatenate([pairs, new])
                 if outer < gp.max_outer:
                     order = _sweep_order(x, pairs, up)
+                    # the second half of the rounds aims at contact, not the gap: balls that fit
+                    # their container exactly (a lattice as wide as the box) have no room for a gap
+                    # per contact, and were reverted to their start every step (frozen)
                     x, touched, it, ok = _separate(
                         x,
                         r,
                         im,
                         pairs[order],
                         tol,
-                        gap,
+                        gap if outer < gp.max_outer // 2 else 0.0,
                         gp.max_iterations,
                         omega=gp.relaxation,
                         walls=walls,
