@@ -106,6 +106,11 @@ def make(regime, rng, n):
         side = max(int(round((3.0 * n) ** (1 / 3))), 2)
         g = np.unique(rng.integers(0, side, (n, 3)).astype(float), axis=0)
         return g, rng.choice([0.5, 1.0], len(g))
+    if regime == "two_radius_lattice":
+        # overlapping balls of two radii on a full 3 x 3 x 3 cubic lattice, moved by 1e-6: many
+        # balls within 1e-6 of one sphere (between the merged degenerate vertex and the generic case)
+        g = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)  # all 27 sites
+        return g + rng.normal(scale=1e-6, size=g.shape), rng.choice([0.5, 1.0], len(g))
     if regime == "touching":
         c, r = [np.zeros(3)], [1.0]
         while len(c) < n:
@@ -131,7 +136,7 @@ def make(regime, rng, n):
 
 REGIMES = ["cluster", "ratio50", "scale_small", "scale_big", "offset", "near_dup", "line", "two_scales",
            "on_plane", "touching", "near_hidden", "lattice_1e-4", "lattice_1e-6", "fcc_1e-6", "lattice_1e-8", "bed",
-           "far_clusters", "int_lattice"]
+           "far_clusters", "int_lattice", "two_radius_lattice"]
 
 
 def lost_pairs(d, q):

@@ -1679,7 +1679,7 @@ def slide_face(
     r_cap: wp.float64,
 ) -> wp.vec4d:
     """Slide the empty sphere tangent to i and j from p0 along the face, in the plane through
-    c_i, c_j and direction w, to the first third ball. Returns (c, t, mu-unused, y) with c = -1
+    c_i, c_j and direction w, to the first third ball. Returns (c, t, mu, y) with c = -1
     when no third ball is met within the search radius ``r_cap``, or when certifying the first
     one would need a search beyond ``r_cap`` (a big sphere; the seed then tries another
     direction, the last passes uncapped; only a certified first contact is ever returned)."""
@@ -1696,6 +1696,7 @@ def slide_face(
         best = F64_INF
         bc = int(-1)
         bt = wp.float64(0.0)
+        bmu = wp.float64(0.0)
         tcap = (R - ra - rmax) * wp.float64(0.5)
         lo = A - wp.vec3d(R, R, R) - g.lower
         hi = A + wp.vec3d(R, R, R) - g.lower
@@ -1755,6 +1756,13 @@ def slide_face(
                             if tr > FAR_FACTOR * r_all:
                                 continue  # beyond the far radius: at infinity
                             p = trisector_point(tri, tr, roots[2 * s + 1])
+                            # drop roots that round-off made meaningless (a near-singular cut: the
+                            # slide plane nearly perpendicular to the centres' plane, as in a
+                            # lattice jittered by 1e-6; such a "root" was a radius off its balls),
+                            # as offer_roots does
+                            tol_r = wp.float64(1.0e-7) * (tri.scale + wp.abs(tr))
+                            if wp.abs(wp.length(p - C) - rc - tr) > tol_r or wp.abs(wp.length(p - A) - ra - tr) > tol_r:
+                                continue
                             y = wp.dot(p - p0, w)
                             if y <= wp.float64(1.0e-12) * (ra + rb + wp.length(B - A) + wp.abs(t0)):
                                 continue
@@ -1762,10 +1770,11 @@ def slide_face(
                                 best = y
                                 bc = c
                                 bt = tr
+                                bmu = roots[2 * s + 1]
         if bc >= 0:
             need = ra + rmax + two * wp.max(bt, t0)
             if need <= R * (one + wp.float64(1.0e-12)) or R >= r_all:
-                return wp.vec4d(wp.float64(bc), bt, wp.float64(0.0), best)
+                return wp.vec4d(wp.float64(bc), bt, bmu, best)
             if need > r_cap:
                 # the first contact is a big sphere: leave it to the uncapped pass (which grows
                 # to r_all, where every ball is searched; a sphere tangent to two balls of a
@@ -1831,23 +1840,13 @@ def seed_edges(
             tri = make_trisector(A, radii[i], B, radii[j], centers[c], radii[c])
             if tri.kind == TRI_NONE:
                 continue  # first contact on the line of i and j (a circle edge): another direction
-            v = wp.normalize(wp.cross(u, w))
-            m0 = -wp.dot(tri.o - A, v)
-            roots = trisector_cut(tri, m0, wp.dot(tri.q1, v), wp.dot(tri.nh, v), wp.float64(1.0))
-            # pick the root found by the slide: the one at its slide coordinate y (two roots can
-            # have the same radius, mirrored in the centres' plane when it holds the slide
-            # direction; only the one ahead in the slide is known to be empty)
-            sel = 0
-            if roots[2] != F64_INF:
-                y0 = F64_INF
-                if roots[0] != F64_INF:
-                    y0 = wp.abs(wp.dot(trisector_point(tri, roots[0], roots[1]) - p0, w) - r[3])
-                y1 = wp.abs(wp.dot(trisector_point(tri, roots[2], roots[3]) - p0, w) - r[3])
-                if y1 < y0:
-                    sel = 1
+            # the slide's own root (t, mu) on this trisector: re-solving the cut here and picking
+            # a root by its slide coordinate took the wrong one where both lie at one coordinate
+            # (nearly coplanar sets, a lattice jittered by 1e-6: a seed a radius off its balls, and
+            # traces from it met spheres that balls entered by half their radius)
             out_c[i] = c
-            out_t[i] = roots[2 * sel]
-            out_p[i] = trisector_point(tri, roots[2 * sel], roots[2 * sel + 1])
+            out_t[i] = r[1]
+            out_p[i] = trisector_point(tri, r[1], r[2])
             return
 
 

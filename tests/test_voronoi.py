@@ -374,6 +374,23 @@ def test_double_roots_at_a_vertex_decide_by_the_sign_ahead():
     assert _empty_and_tangent(d3, g, rr)
 
 
+def test_seed_slides_keep_their_own_root_on_nearly_coplanar_balls():
+    """Five balls of a two-radius lattice jittered by 1e-6 (nearly coplanar): a seed's slide over a
+    face took a near-singular cut's meaningless root (a radius off its balls) and the seed then
+    re-solved the cut and picked a root by its slide coordinate (both lay at one); traces from
+    those seeds reported a vertex that a ball entered by half its radius. Oracle: one vertex."""
+    g = np.array([[0.0, 0.0, 2.0], [0.0, 1.0, 2.0], [1.0, 2.0, 2.0], [2.0, 2.0, 1.0], [2.0, 2.0, 2.0]])
+    jit = 1e-6 * np.array([[-0.12853466, 1.36646347, -0.66519467], [0.22019512, -1.00961818, -0.20917557],
+                           [-0.25857255, 1.58347288, 1.32036099], [1.68910745, -0.28738771, 1.57440828],
+                           [-0.43278585, -0.73548329, 0.24978537]])
+    c, r = g + jit, np.array([1.0, 0.5, 1.0, 1.0, 1.0])
+    d = voronoi.build(c, r)
+    q, _, t = brute_vertices(c, r)
+    assert {tuple(x) for x in d.vertex_balls} == {tuple(x) for x in q}
+    np.testing.assert_allclose(np.sort(d.vertex_radii), np.sort(t), rtol=1e-9)
+    assert _empty_and_tangent(d, c, r)
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")
