@@ -1023,6 +1023,10 @@ def offer_roots(
         tol_r = wp.float64(1.0e-7) * (tri.scale + wp.abs(tr))
         if wp.abs(wp.length(pr - E) - re - tr) > tol_r or wp.abs(wp.length(pr - A) - ra - tr) > tol_r:
             continue
+        # and on the trisector: tangent to the other two balls as well (a near-singular cut of a
+        # lattice jittered by 1e-6 gave a point tangent to A and E but 1e-4 off B and C)
+        if wp.abs(wp.length(pr - tri.pb) - tri.rb - tr) > tol_r or wp.abs(wp.length(pr - tri.pc) - tri.rc - tr) > tol_r:
+            continue
         s = trisector_param(tri, tr, mr)
         dl = dir * (s - s0)
         if tri.kind == TRI_ELLIPSE:

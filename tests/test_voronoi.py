@@ -391,6 +391,20 @@ def test_seed_slides_keep_their_own_root_on_nearly_coplanar_balls():
     assert _empty_and_tangent(d, c, r)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_two_radius_lattice_jittered_by_1e6_has_empty_vertices(seed):
+    """A full 3 x 3 x 3 lattice of balls of radii 0.5 and 1.0 moved by 1e-6: near-singular cuts gave
+    roots tangent to two of the four balls only (1e-4 off the others) and seeds that balls
+    entered; ~3,200 of ~3,250 vertex spheres were entered (seed 0). Brute force: all empty and
+    tangent."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    r = rng.choice([0.5, 1.0], len(g))
+    c = g + 1e-6 * rng.normal(size=g.shape)
+    d = voronoi.build(c, r)
+    assert _empty_and_tangent(d, c, r)
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")

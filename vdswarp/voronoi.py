@@ -697,6 +697,14 @@ class _Builder:
         triples = np.column_stack([i, nb[i], cc[i]])
         p = out_p.numpy()[i]
         t = out_t.numpy()[i]
+        # a seed must be an empty sphere (the slide's first contact): in near-singular cuts (a
+        # two-radius lattice jittered by 1e-6) a slide could pass a ball whose root round-off
+        # spoilt, and traces from the seed ran on through spheres that balls entered. Such a seed
+        # is dropped (its pair stays a face; the other seeds and the traces find the rest)
+        if len(t):
+            keep = ~self.entered(p, t, 1.0e-9)
+            if not keep.all():
+                triples, p, t = triples[keep], p[keep], t[keep]
         seed_pairs = np.column_stack([np.nonzero(nb >= 0)[0], nb[nb >= 0]])
         return seed_pairs, triples, p, t
 
