@@ -2260,15 +2260,16 @@ def canonicalize_vertices(
         if best_res <= wp.float64(1.0e-12) * (tri.scale + wp.abs(tt)):
             break  # a residual at round-off already (most vertices): this system is kept
     tb = t_out[i]
-    qs = wp.float64(0.0)  # the quadruple's size
-    for k in range(4):
-        qs = wp.max(qs, wp.length(centers[q[k]] - centers[q[0]]) + radii[q[k]])
-    if best_res > wp.float64(1.0e-12) * (qs + wp.abs(tb)):
-        # no system reached round-off (or none was accepted: the traced sphere is kept): polish
-        # on the tangency equations themselves
-        pv = polish_vertex(centers, radii, q, p_out[i], tb, wp.float64(1.0e-3) * (qs + wp.abs(tb)))
-        p_out[i] = wp.vec3d(pv[0], pv[1], pv[2])
-        t_out[i] = pv[3]
+    if best_res > wp.float64(1.0e-12) * wp.abs(tb):  # (cheap first test: most vertices stop here)
+        qs = wp.float64(0.0)  # the quadruple's size
+        for k in range(4):
+            qs = wp.max(qs, wp.length(centers[q[k]] - centers[q[0]]) + radii[q[k]])
+        if best_res > wp.float64(1.0e-12) * (qs + wp.abs(tb)):
+            # no system reached round-off (or none was accepted: the traced sphere is kept):
+            # polish on the tangency equations themselves
+            pv = polish_vertex(centers, radii, q, p_out[i], tb, wp.float64(1.0e-3) * (qs + wp.abs(tb)))
+            p_out[i] = wp.vec3d(pv[0], pv[1], pv[2])
+            t_out[i] = pv[3]
 
 
 # ----------------------------------------------------------------------------------------------

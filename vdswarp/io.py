@@ -266,12 +266,18 @@ def check_output_path(path: str | os.PathLike, what: str = "output") -> Path:
     (of a symbolic link's target), a socket or block device. A symbolic link is fine (its target
     is written), so are a FIFO and a character device (written through, not atomically).
     """
-    s = _path_text(path, what)
+    return _checked_output(path, what)[0]
+
+
+def _checked_output(path, what: str) -> tuple[Path, Path, bool]:
+    """:func:`check_output_path`'s checks; returns (the path as given, its resolved target,
+    stream) so that a writer resolves the path once."""
     target, stream = resolve_output(path, what)
+    s = os.fsdecode(os.fspath(path))  # (checked by resolve_output)
     if stream:
         if not os.access(target, os.W_OK):
             raise OutputPathError(f"{what} {s}: is not writable")
-        return Path(s)
+        return Path(s), target, True
     parent = target.parent
     if not parent.is_dir():
         if os.path.abspath(s) == str(target):
@@ -279,7 +285,7 @@ def check_output_path(path: str | os.PathLike, what: str = "output") -> Path:
         raise OutputPathError(f"{what} {s}: the directory {parent} of the link's target does not exist")
     if not os.access(parent, os.W_OK):
         raise OutputPathError(f"{what} {s}: the directory {parent} is not writable")
-    return Path(s)
+    return Path(s), target, False
 
 
 def _same_file(a, b) -> bool:
@@ -341,8 +347,7 @@ def atomic_path(path: str | os.PathLike):
     write straight through (not atomic: a failure leaves what was written). Other non-regular
     files are refused (see :func:`check_output_path`).
     """
-    check_output_path(path)
-    path, stream = resolve_output(path, "output")
+    _, path, stream = _checked_output(path, "output")
     fd = _own_fd(path) if stream else None
     if fd is not None:
         # /dev/stdout and the like: written through this process's descriptor after the body, so
