@@ -1003,7 +1003,11 @@ def offer_roots(
     if e == excl:
         near = F64_INF
         for w in range(2):
-            if roots[2 * w] == F64_INF:
+            # only an admissible root can be the start (equal radii: the other root is the same
+            # point with t = -(|p - c| + r), and the nearest-root tie picked it, so the start's
+            # own root, 2e-3 off a sphere of 1.4e5 tangent to four nearly collinear balls, was
+            # taken as the arc's end: an edge from a vertex back to itself)
+            if roots[2 * w] == F64_INF or not root_admissible(tri, roots[2 * w], rmin4):
                 continue
             dw = dir * (trisector_param(tri, roots[2 * w], roots[2 * w + 1]) - s0)
             if tri.kind == TRI_ELLIPSE:

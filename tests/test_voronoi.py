@@ -405,6 +405,50 @@ def test_two_radius_lattice_jittered_by_1e6_has_empty_vertices(seed):
     assert _empty_and_tangent(d, c, r)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lattice_of_equal_balls_jittered_by_1e4_has_no_self_loops(seed):
+    """A 6 x 6 x 6 lattice of equal balls moved by 1e-4: four nearly collinear balls along the
+    lattice's outer rows have a vertex sphere of ~1e5, known to ~2e-3 only. A trace from it took
+    the start's own root again as the arc's end (with equal radii the other root is the same point
+    at t < 0, and the nearest-root choice picked that one): 7-14 edges from a vertex back to
+    itself, 5-12 vertices not ending four edges, and edge rows that changed with the input order.
+    Equal radii: every vertex ends exactly four edges, all spheres empty (brute force), and a
+    permuted input gives the same edges."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    c, r = 2.0 * g + rng.normal(scale=1e-4, size=g.shape), np.full(len(g), 0.7)
+    d = voronoi.build(c, r)
+    assert (d.vertex_degree == 4).all() and _four_edge_ends(d)
+    assert not ((d.edge_vertices[:, 0] == d.edge_vertices[:, 1]) & (d.edge_vertices[:, 0] >= 0)).any()
+    assert _empty_and_tangent(d, c, r)
+    perm = rng.permutation(len(r))
+    dp = voronoi.build(c[perm], r[perm])
+    np.testing.assert_array_equal(np.sort(perm[dp.vertex_balls], axis=1)[_lex(np.sort(perm[dp.vertex_balls], axis=1))],
+                                  d.vertex_balls[_lex(d.vertex_balls)])
+    ep = np.sort(perm[dp.edge_balls], axis=1)
+    np.testing.assert_array_equal(ep[_lex(ep)], d.edge_balls[_lex(d.edge_balls)])
+
+
+def test_update_of_a_jittered_lattice_never_traces_from_a_kept_vertex_a_ball_entered():
+    """The 6 x 6 x 6 lattice of equal balls (seed 5), moved by 1e-5: an old vertex of four nearly
+    collinear balls (a sphere of ~7e4 known to ~2e-3) was kept with a fifth ball on it to 1e-10,
+    and the traces from it ran through spheres that ball enters (six new vertices, one entered by
+    2.0). The new vertices of an update are checked; such an update is a build."""
+    rng = np.random.default_rng(5)
+    g = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    c, r = 2.0 * g + rng.normal(scale=1e-4, size=g.shape), np.full(len(g), 0.7)
+    d = voronoi.build(c, r)
+    c2 = c + rng.normal(size=c.shape) * 1e-5
+    du, db = d.update(c2), voronoi.build(c2, r)
+    for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"):
+        np.testing.assert_array_equal(getattr(du, k), getattr(db, k))
+    assert _empty_and_tangent(du, c2, r)
+
+
+def _lex(rows):
+    return np.lexsort(rows.T[::-1])
+
+
 def test_duplicate_and_hidden_balls():
     rng = np.random.default_rng(5)
     c, r = random_set(rng, 20, "overlapping")

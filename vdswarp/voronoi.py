@@ -1192,6 +1192,7 @@ def _trace_all(
             ke[:, 3] = prior_ids[ke[:, 3]]
             ke[:, 4] = np.where(ke[:, 4] >= 0, prior_ids[np.maximum(ke[:, 4], 0)], -1)
             edge_rec.append(ke)
+    nv_prior = len(table.t)  # rows below: the prior vertices (update, insert)
     hulls = _HullVertices()
     touched = np.zeros(0, dtype=np.int64)
     if first_new is not None and prior_ids is not None and len(prior_ids):
@@ -1295,6 +1296,15 @@ def _trace_all(
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
     b.rounds = rounds
+    if prior is not None and nv_prior < len(table.t):
+        # an update or insertion traces from kept vertices; one kept only to round-off (four
+        # nearly collinear equal balls: a sphere of ~1e5 known to 2e-3, a fifth ball on it to
+        # 1e-10) can be a start that a ball is already inside, and its traces run on through
+        # spheres that ball enters (a 6^3 lattice moved by 1e-5: 6 such vertices, one entered by
+        # 2.0). The new vertices are checked (a few % of them); a non-empty one means build
+        new = np.arange(nv_prior, len(table.t))
+        if b.entered(table.p[new], table.t[new], 1.0e-7).any():
+            raise _Runaway()
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
         ke = edge_rec[0]
