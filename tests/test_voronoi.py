@@ -391,11 +391,13 @@ def test_seed_slides_keep_their_own_root_on_nearly_coplanar_balls():
     assert _empty_and_tangent(d, c, r)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, 2, 17, 18, 29, 55])
 def test_two_radius_lattice_jittered_by_1e6_has_empty_vertices(seed):
     """A full 3 x 3 x 3 lattice of balls of radii 0.5 and 1.0 moved by 1e-6: near-singular cuts gave
     roots tangent to two of the four balls only (1e-4 off the others) and seeds that balls
-    entered; ~3,200 of ~3,250 vertex spheres were entered (seed 0). Brute force: all empty and
+    entered; ~3,200 of ~3,250 vertex spheres were entered (seed 0). Seeds 17-55: a missed root
+    still let traces run through spheres a ball enters (133 of 222, 30 of 107, 6 of 87, 21 of 97
+    vertices); such a build now restarts keeping empty spheres only. Brute force: all empty and
     tangent."""
     rng = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)

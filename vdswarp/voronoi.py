@@ -1296,6 +1296,12 @@ def _trace_all(
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
     b.rounds = rounds
+    if prior is None and not b.filter_hits and len(table.t):
+        # a build whose traces met a sphere that a ball enters (a near-singular cut missed a
+        # root: two-radius lattices moved by 1e-6, 21 of 104 vertices in one set) restarts as
+        # after a run-away, keeping only empty spheres; one pass over the vertices, ~2% of a build
+        if b.entered(table.p, table.t, 1.0e-7).any():
+            raise _Runaway()
     if prior is not None and nv_prior < len(table.t):
         # an update or insertion traces from kept vertices; one kept only to round-off (four
         # nearly collinear equal balls: a sphere of ~1e5 known to 2e-3, a fifth ball on it to
