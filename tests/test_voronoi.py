@@ -447,6 +447,63 @@ def test_update_of_a_jittered_lattice_never_traces_from_a_kept_vertex_a_ball_ent
     assert _empty_and_tangent(du, c2, r)
 
 
+@pytest.mark.parametrize("jitter", [0.0, 1e-7, 1e-5])
+def test_collinear_triple_of_different_radii_joins_its_two_vertices(jitter):
+    """Balls 1, 2, 3 on one line (radii 1.0, 0.5, 0.5): their trisector is a circle about the line
+    (t = 2.25 when exact), a thin ellipse when moved by 1e-7..1e-5, and ball 0 enters one arc of
+    it. The kernels found no curve (exact) or lost the cuts (thin): the edge (1, 2, 3) came out
+    as two unbounded edges. The quadruple's two vertices (brute force) must be joined by it."""
+    rng = np.random.default_rng(3)
+    c0 = np.array([[3, 2, 3.0], [3, 3, 0.0], [3, 3, 1.0], [3, 3, 3.0]])
+    c = c0 + rng.normal(scale=jitter, size=(4, 3))
+    r = np.array([0.5, 1.0, 0.5, 0.5])
+    d = voronoi.build(c, r)
+    # oracle (the brute-force one skips such near-singular systems): exact for the collinear set
+    # -- balls 1, 2, 3 fix z and t (two linear equations), ball 0 cuts the circle x, y around
+    # (3, 3) -- then Newton on the four tangency equations of the moved set
+    M = np.array([[-2.0 * (1 - 0), -2.0 * (0.5 - 1.0)], [-2.0 * (3 - 0), -2.0 * (0.5 - 1.0)]])
+    z, t = np.linalg.solve(M, [0.25 - 1.0 - 1.0, 0.25 - 1.0 - 9.0])
+    rho2 = (1.0 + t) ** 2 - z * z  # circle radius^2 about the axis at height z
+    # ball 0 at (3, 2, 3): (x-3)^2 + (y-2)^2 + (z-3)^2 = (0.5 + t)^2 with (x-3)^2 + (y-3)^2 = rho2
+    y = 3.0 + (rho2 + 1.0 + (z - 3.0) ** 2 - (0.5 + t) ** 2) / -2.0
+    want = []
+    for sx in (-1.0, 1.0):
+        x = np.array([3.0 + sx * np.sqrt(rho2 - (y - 3.0) ** 2), y, z, t])
+        for _ in range(20):
+            g = np.linalg.norm(x[:3] - c, axis=1)
+            J = np.column_stack([(x[:3] - c) / g[:, None], -np.ones(4)])
+            x = x - np.linalg.solve(J, g - r - x[3])
+        want.append(x[3])
+    assert len(d.vertex_radii) == 2
+    np.testing.assert_allclose(np.sort(d.vertex_radii), np.sort(want), rtol=1e-9)
+    rows = [k for k in range(len(d.edge_balls)) if d.edge_balls[k].tolist() == [1, 2, 3]]
+    assert len(rows) == 1 and sorted(d.edge_vertices[rows[0]].tolist()) == [0, 1]
+    assert _four_edge_ends(d)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_two_radius_lattice_jittered_by_1e5_is_consistent(seed):
+    """A 4 x 4 x 4 cubic lattice of radii 0.5 / 1.0 moved by 1e-5: its rows are nearly collinear
+    triples of different radii, whose edges were unbounded or missing (up to 20 vertices not
+    ending four edges), and builds of a permuted input (7-64 edge rows) and updates differed.
+    Now: every vertex ends four edges, all spheres empty (brute force), a permuted input gives the
+    same rows, and an update after a 1e-6 motion equals the build."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    c = 1.5 * g + rng.normal(scale=1e-5, size=g.shape)
+    r = rng.choice([0.5, 1.0], len(g))
+    d = voronoi.build(c, r)
+    assert _four_edge_ends(d) and _empty_and_tangent(d, c, r)
+    perm = rng.permutation(len(r))
+    dp = voronoi.build(c[perm], r[perm])
+    ep = np.sort(perm[dp.edge_balls], axis=1)
+    np.testing.assert_array_equal(ep[_lex(ep)], d.edge_balls[_lex(d.edge_balls)])
+    c2 = c + 1e-6 * rng.normal(size=c.shape)
+    du, db = d.update(c2), voronoi.build(c2, r)
+    for k in ("vertex_balls", "edge_balls", "edge_vertices", "faces"):
+        np.testing.assert_array_equal(getattr(du, k), getattr(db, k))
+
+
 def _lex(rows):
     return np.lexsort(rows.T[::-1])
 

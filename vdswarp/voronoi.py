@@ -574,6 +574,7 @@ class _Builder:
         self.t_far = float(K.FAR_FACTOR) * self.grid.r_all  # the far radius
         self.work = {}
         self.filter_hits = False  # set when a build restarts after a run-away (_Runaway)
+        self.failed_closed = []  # (triple, vertex) rows of half-edges lost on (nearly) collinear triples
         if active is None:
             hidden_by = wp.zeros(self.n, dtype=int, device=device)
             rk = np.arange(self.n) if rank is None else rank
@@ -999,9 +1000,15 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
     if b.filter_hits:
         drop = _entered_hits(b, e, p, t, "entered_hits")
         if len(drop):
+            b.failed_closed.append(np.column_stack([triples[drop], vq[drop]]))
             keep = np.ones(len(e), dtype=bool)
             keep[drop] = False
             vq, triples, e, p, t, f = vq[keep], triples[keep], e[keep], p[keep], t[keep], f[keep]
+    # a half-edge from a vertex that met nothing on a closed curve, or found no curve at all (the
+    # vertex lies on it): the trisector of a (nearly) collinear triple failed (_close_collinear)
+    lost = (e < 0) & (((f & 8) != 0) | (((f & 4) != 0) & ((f & 32) == 0)))
+    if lost.any():
+        b.failed_closed.append(np.column_stack([triples[lost], vq[lost]]))
     hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
     # the arc is also the edge of w that leaves out e: mark it traced
     eslot = np.argmax(qc == e[hit][:, None], axis=1)
@@ -1311,6 +1318,8 @@ def _trace_all(
         new = np.arange(nv_prior, len(table.t))
         if b.entered(table.p[new], table.t[new], 1.0e-7).any():
             raise _Runaway()
+    if b.failed_closed:
+        _close_collinear(b, table, edge_rec)
     if len(touched) and edge_rec:
         # old edges of re-traced triples are replaced by the traced ones
         ke = edge_rec[0]
@@ -1318,6 +1327,92 @@ def _trace_all(
         edge_rec[0] = ke[~drop]
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort,
                      hulls=hulls.groups())
+
+
+def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
+    """Join the vertices of (nearly) collinear triples of balls of different radii.
+
+    Their trisector is a circle around the centres' line (exactly collinear: the kernels find no
+    curve, ``make_trisector`` needs the centres' plane) or an ellipse so thin (sin of the triangle's
+    angle ~1e-5) that its cuts lose the fourth ball's roots; a half-edge traced from a vertex on it
+    met nothing, and was an unbounded edge (the closed curve has no such end) or no edge. Here the
+    curve is taken as the circle around the line: the vertices on the triple are ordered by their
+    angle about it, a lost half-edge runs from its vertex away from the left-out ball to the next
+    vertex in that sense, and is kept if the sphere at the middle of that arc is empty (tangent to
+    the nearest of the three balls; no ball enters it by more than 1e-7 x (r_max + |t|)) and the
+    other end's half-edge on the triple was lost too or ends here. Otherwise it stays as it was.
+    """
+    F = np.unique(np.concatenate(b.failed_closed), axis=0)
+    b.failed_closed = []
+    c, r, n = b.c, b.r, b.n
+    A, B, C = c[F[:, 0]], c[F[:, 1]], c[F[:, 2]]
+    L2 = np.maximum(np.maximum(np.sum((B - A) ** 2, 1), np.sum((C - A) ** 2, 1)), np.sum((C - B) ** 2, 1))
+    near = np.sum(np.cross(B - A, C - A) ** 2, axis=1) <= 1.0e-6 * L2 * L2
+    F = F[near]
+    if len(F) == 0 or len(table.t) == 0:
+        return
+    quads = table.quads
+    tkeys = np.stack([_triple_key(np.delete(quads, s, axis=1), n) for s in range(4)], axis=1)
+    fkeys = _triple_key(F[:, :3], n)
+    er = np.concatenate(edge_rec) if edge_rec else np.zeros((0, 6), dtype=np.int64)
+    erkeys = _triple_key(np.sort(er[:, :3], axis=1), n)
+    joined = []
+    for key in np.unique(fkeys):
+        tri = F[fkeys == key][0, :3]
+        rows = np.nonzero((tkeys == key).any(axis=1))[0]
+        if len(rows) < 2:
+            continue
+        ct, rt = c[tri], r[tri]
+        d2 = [np.sum((ct[i] - ct[j]) ** 2) for i, j in ((0, 1), (0, 2), (1, 2))]
+        i, j = ((0, 1), (0, 2), (1, 2))[int(np.argmax(d2))]
+        u = (ct[j] - ct[i]) / np.sqrt(max(d2))
+        e1 = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(u, e1)
+        rel = table.p[rows] - ct[0]
+        th = np.arctan2(rel @ e2, rel @ e1)
+        axial = rel @ u
+        rho = np.linalg.norm(rel - axial[:, None] * u, axis=1)
+        mine = er[erkeys == key]
+        for v in F[fkeys == key, 3]:
+            iv = int(np.nonzero(rows == v)[0][0]) if (rows == v).any() else -1
+            if iv < 0:
+                continue
+            x = np.setdiff1d(quads[v], tri)
+            if len(x) != 1:
+                continue
+            tau = -np.sin(th[iv]) * e1 + np.cos(th[iv]) * e2
+            sgn = np.sign((table.p[v] - c[x[0]]) @ tau)
+            if sgn == 0:
+                continue
+            off = np.mod(sgn * (th - th[iv]), 2.0 * np.pi)
+            off[iv] = np.inf
+            jw = int(np.argmin(off))
+            if not np.isfinite(off[jw]) or off[jw] <= 1e-12:
+                continue
+            w = int(rows[jw])
+            # the other end: its half-edge on this triple lost too, or ending here
+            ends = mine[mine[:, 3] == w, 4]
+            if ((ends >= 0) & (ends != v)).any():
+                continue
+            tm_ = th[iv] + 0.5 * sgn * off[jw]
+            pm = ct[0] + 0.5 * (axial[iv] + axial[jw]) * u + 0.5 * (rho[iv] + rho[jw]) * (
+                np.cos(tm_) * e1 + np.sin(tm_) * e2)
+            tm = float(np.min(np.linalg.norm(ct - pm, axis=1) - rt))
+            if b.entered(pm[None], np.array([tm]), 1.0e-7)[0]:
+                continue
+            joined.append((tri, v, w))
+    if not joined:
+        return
+    out = [er]
+    for tri, v, w in joined:
+        hit = (erkeys == _triple_key(np.sort(tri)[None], n)[0]) & (er[:, 3] == v) & (er[:, 4] < 0)
+        if hit.any():
+            er[hit, 4] = w
+        else:
+            out.append(np.array([[*np.sort(tri), v, w, 1]], dtype=er.dtype))
+    b.work["collinear_joined"] = b.work.get("collinear_joined", 0) + len(joined)
+    edge_rec[:] = [np.concatenate(out)]
 
 
 def _report_progress(b: _Builder, rounds: int, nv: int, t_start: float) -> None:
