@@ -425,8 +425,8 @@ def test_lattice_of_equal_balls_jittered_by_1e4_has_no_self_loops(seed):
     assert _empty_and_tangent(d, c, r)
     perm = rng.permutation(len(r))
     dp = voronoi.build(c[perm], r[perm])
-    np.testing.assert_array_equal(np.sort(perm[dp.vertex_balls], axis=1)[_lex(np.sort(perm[dp.vertex_balls], axis=1))],
-                                  d.vertex_balls[_lex(d.vertex_balls)])
+    vp = np.sort(perm[dp.vertex_balls], axis=1)
+    np.testing.assert_array_equal(vp[_lex(vp)], d.vertex_balls[_lex(d.vertex_balls)])
     ep = np.sort(perm[dp.edge_balls], axis=1)
     np.testing.assert_array_equal(ep[_lex(ep)], d.edge_balls[_lex(d.edge_balls)])
 
