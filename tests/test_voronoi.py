@@ -504,6 +504,39 @@ def test_two_radius_lattice_jittered_by_1e5_is_consistent(seed):
         np.testing.assert_array_equal(getattr(du, k), getattr(db, k))
 
 
+def test_update_never_reports_one_sphere_twice():
+    """Eight equal balls of an hcp lattice (jitter 1e-5), moved by ~1e-6: balls 4-7 are nearly
+    collinear and their one sphere (t ~ 9.9e4, near the far radius) is known to ~1e-6 only;
+    update kept it and traced a second copy 1.2e-6 away (two vertices of one quadruple, which
+    equal radii cannot have). Such an update is a build."""
+    c = np.array([
+        [2.5000140584052137, 4.330138140004027, 6.531960800067021],
+        [1.9999941049828442, 1.7320319624731744, 6.531986884210706],
+        [8.000001957476751, 4.6188176066320725, 7.348459760702902],
+        [2.4688325776927998e-05, -1.5810312845006956e-05, 8.164955511437544],
+        [0.49999669218920684, 0.866027949243619, 8.164968448191239],
+        [0.9999975311339541, 1.7320502655210746, 8.164961147293571],
+        [1.5000043129047549, 2.5980814307166407, 8.164962566659247],
+        [1.9999899456638253, 3.464104551220766, 8.164971555543186],
+    ])
+    step = np.array([
+        [-1.7536639695947542e-08, -4.580556991484741e-07, 6.663748024493543e-07],
+        [9.753139695867219e-08, -1.7085859682630655e-07, -6.097115745617998e-07],
+        [5.620076013457265e-07, 8.715597328290414e-07, -1.0369712111213403e-07],
+        [1.4142356229679247e-09, 1.0086213346759836e-06, 6.526210576396352e-07],
+        [1.057891095113117e-06, -7.311504121032542e-07, -1.259315490997892e-06],
+        [-5.500629119969958e-07, -5.360574666379847e-07, -2.2082842221493593e-06],
+        [8.92009048847342e-08, 1.7722110827733673e-06, -1.6277783920770617e-06],
+        [-6.574985000895595e-11, 1.519948077621791e-06, 3.776231523033857e-07],
+    ])
+    r = np.full(8, 0.4)
+    d = voronoi.build(c, r)
+    du, db = d.update(c + step), voronoi.build(c + step, r)
+    assert len(np.unique(du.vertex_balls, axis=0)) == len(du.vertex_balls)
+    for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"):
+        np.testing.assert_array_equal(getattr(du, k), getattr(db, k))
+
+
 def _lex(rows):
     return np.lexsort(rows.T[::-1])
 

@@ -1903,11 +1903,29 @@ def _update(d: Diagram, new_centers, new_radii) -> Diagram:
         out = _update_permuted(d, c, r, perm, t_start)
     except _Runaway:
         return build(c, r, device=d.device, threads=d.threads)  # (see build)
-    if (out.vertex_degree > 4).any():
+    if (out.vertex_degree > 4).any() or _near_twins(out):
         return build(c, r, device=d.device, threads=d.threads)
     out.threads = d.threads
     out.seconds = time.perf_counter() - t_start
     return out
+
+
+def _near_twins(d: Diagram) -> bool:
+    """Two vertices of one quadruple within 1e-5 x (|t| + r_max) of each other: one sphere that
+    round-off split (four nearly collinear equal balls, a sphere of ~1e5 near the far radius, a
+    traced copy 1.2e-6 away from the kept one), which a build reports once; ``update`` builds
+    (a true near-double root that close costs only that build)."""
+    vb = d.vertex_balls
+    if len(vb) < 2:
+        return False
+    same = (vb[1:] == vb[:-1]).all(axis=1)
+    if not same.any():
+        return False
+    i = np.nonzero(same)[0]
+    tol = 1.0e-5 * (np.abs(d.vertex_radii[i]) + float(d.radii.max()))
+    gap = np.abs(d.vertex_radii[i + 1] - d.vertex_radii[i]) + np.linalg.norm(
+        d.vertex_centers[i + 1] - d.vertex_centers[i], axis=1)
+    return bool((gap <= tol).any())
 
 
 def _update_permuted(d: Diagram, c, r, perm, t_start) -> Diagram:
