@@ -263,7 +263,7 @@ def test_separation_skipping_unmoved_pairs_equals_full_sweeps(seed):
     np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
 
 
-def test_energy_cap_takes_the_gain_from_the_moved_balls_only():
+def test_energy_cap_takes_the_gain_from_the_moved_balls_first():
     from vdswarp.granular import cap_energy
 
     g = np.array([0.0, 0.0, -9.81])
@@ -284,11 +284,19 @@ def test_energy_cap_takes_the_gain_from_the_moved_balls_only():
     assert removed == pytest.approx(energy(x, v) - energy(p, v0))
     np.testing.assert_array_equal(v2[1:], v[1:])  # balls the contact phase did not move keep theirs
     assert np.allclose(np.cross(v2[0], v[0]), 0) and v2[0] @ v[0] > 0  # same direction, slower
-    # a gain larger than the moved balls' kinetic energy: they stop, the rest of the gain stays
+    # a gain larger than the moved balls' kinetic energy: they stop, the others pay the rest
+    # (one factor), down to zero; what no kinetic energy pays stays
+    x[0, 2] += 0.05
+    vf = v.copy()
+    vf[1, 0] = 3.0  # enough kinetic energy in ball 1 for the rest
+    gain = energy(x, vf) - energy(p, v0)
+    v3, removed = cap_energy(p, v0, x, vf, x1, m, g)
+    assert (v3[0] == 0).all() and removed == pytest.approx(gain)
+    assert energy(x, v3) == pytest.approx(energy(p, v0), abs=1e-12)
+    assert 0 < v3[1, 0] < vf[1, 0] and (v3[2] == 0).all()
     x[0, 2] += 1.0
     v3, removed = cap_energy(p, v0, x, v, x1, m, g)
-    assert (v3[0] == 0).all() and removed == pytest.approx(0.5 * m[0] * 0.81)
-    np.testing.assert_array_equal(v3[1:], v[1:])
+    assert (v3 == 0).all() and removed == pytest.approx(0.5 * m[0] * 0.81 + 0.5 * m[1] * 0.25)
     # no gain: nothing changes
     v4, removed = cap_energy(p, v0, x1, v0 * 0.5, x1, m, g)
     assert removed == 0.0 and (v4 == v0 * 0.5).all()
@@ -326,3 +334,30 @@ def test_a_lattice_as_wide_as_its_box_is_not_frozen():
         d = np.linalg.norm(x[:, None] - x[None], axis=2) + np.eye(len(x))
         assert (2 * rad - d).max() <= 1e-6 * rad
     assert np.abs(x - x0).max() > 1e-5
+
+
+def _spray(seed=3, speed=2.0):
+    """175 balls of radii 0.5-5 mm (1:10) in a closed 4 cm box, random velocities (sigma = speed)."""
+    x, r = random_block((0, 0, 0), (0.04, 0.04, 0.04), 200, radius=(0.0005, 0.005), seed=seed)
+    v = np.random.default_rng(seed).normal(scale=speed, size=x.shape)
+    model = SPHModel(granular_sph_params(0.00275), box=((0, 0, 0), (0.04, 0.04, 0.04)), device="cpu")
+    return model, model.state(x, radii=r, velocities=v)
+
+
+@pytest.mark.parametrize("max_outer", [8, 1])
+def test_fast_polydisperse_spray_ends_every_step_without_overlap(max_outer):
+    """A 1:10 spray at 2 m/s (several radii per step): the diagram of the end positions misses
+    contacts made on the way, the rounds did not converge, and the balls put back at their start
+    were checked against known pairs only: 141 of 175 balls reverted and pairs overlapping by 7.7
+    r_min. Now the resolution runs again with swept hash-grid candidates (no revert left with the
+    default rounds), and with one round only (forcing reverts) every return is certified again.
+    Brute force over all pairs after every step: overlap <= 1e-6 r_min."""
+    model, state = _spray()
+    solver = GranularSolver(model, GranularParams(max_outer=max_outer))
+    r = state.radii.numpy().astype(np.float64)
+    for _ in range(2):
+        stats = solver.step(state, 1 / 120)
+        x = state.positions.numpy().astype(np.float64)
+        assert max_ov(x, r) <= 1e-6 * r.min()
+        if max_outer == 8:
+            assert stats["reverted"] == 0

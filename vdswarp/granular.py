@@ -69,10 +69,14 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    cylinder scene, 0 in the small test scenes; ``stats["new_pairs"]``: contacts the resolution's
    own moves made) and 4b-4c run again (up to
    ``max_outer`` rounds; the second half of them aims at contact instead of the ``gap``, which a
-   lattice exactly as wide as its box has no room for: it was reverted every step). Balls that
-   cannot be separated return to their start positions
-   (``stats["reverted"]``), which were overlap-free, so the step always ends with no overlap
-   beyond tolerance as long as it started without one.
+   lattice exactly as wide as its box has no room for: it was reverted every step). With diagram
+   candidates that do not converge so (balls moving several radii per step cross paths the
+   diagram of the end positions does not show) the resolution runs once more from the SPH
+   positions with swept hash-grid candidates, as ``contacts="grid"`` (``stats["regrid"]``). Balls
+   that still cannot be separated return to their start positions (``stats["reverted"]``), which
+   were overlap-free, and the hash grid certifies again after each return (a ball put back can
+   overlap one that moved into its place), so the step always ends with no overlap beyond
+   tolerance as long as it started without one.
 6. ``to_device``: positions and velocities back; then the energy cap (``GranularParams.energy_cap``,
    :func:`cap_energy`, timed as ``resolve``): where the step raised kinetic plus gravitational
    energy (the contact phase pushing up balls the SPH motion had pressed together: a few 1e-4
@@ -754,6 +758,64 @@ class GranularSolver:
             a = a * np.minimum(1.0, lim / np.maximum(la, 1e-300))[:, None]
         return self.params.resting_factor * np.linalg.norm(a + g, axis=1) * float(dt)
 
+    def _settle(self, state, x, v, p, p_dev, x1, r, im, pairs, tol, gap, walls, up, rest_speed):
+        """Rounds of walls + hash-grid certificate + re-separation (``max_outer``), from the
+        resolution's (x, v); pairs the certificate finds join ``pairs``. Returns (x, v, the last
+        certificate (empty: no overlap left, state holds x and v), pairs, (iterations, contacts,
+        missed, created))."""
+        gp = self.params
+        T = self.timers
+        n = len(r)
+        missed = created = iters = contacts = 0
+        known = None  # sorted pair keys of ``pairs``
+        cert = np.zeros((0, 2), dtype=np.int64)
+        for outer in range(gp.max_outer + 1):
+            with T("to_device"):
+                state.positions.assign(x.astype(np.float32))
+                state.velocities.assign(v.astype(np.float32))
+            with T("walls"):
+                self.sph.apply_boundaries(state, prev_positions=p_dev)
+                cert = self.certify(state, tol)
+            with T("to_host"):
+                x = state.positions.numpy().astype(np.float64)
+                v = state.velocities.numpy().astype(np.float64)
+            if len(cert) == 0 or outer == gp.max_outer:
+                break
+            with T("resolve"):
+                if known is None:
+                    known = np.sort(_pair_keys(pairs, n))  # sorted: one search per check, no np.isin sort
+                new = cert[~_in_sorted(known, _pair_keys(cert, n))]
+                if len(new):
+                    nk = np.sort(_pair_keys(new, n))
+                    known = np.insert(known, np.searchsorted(known, nk), nk)
+                    # overlapping where the diagram was built but no face there (a third ball covers
+                    # their common boundary), else the resolution's own moves made the contact
+                    k = int((_overlaps(_round32(x1), r, new)[0] > tol).sum())
+                    missed += k
+                    created += len(new) - k
+                    pairs = np.concatenate([pairs, new])
+                order = _sweep_order(x, pairs, up)
+                # the second half of the rounds aims at contact, not the gap: balls that fit
+                # their container exactly (a lattice as wide as the box) have no room for a gap
+                # per contact, and were reverted to their start every step (frozen)
+                x, touched, it, ok = _separate(
+                    x,
+                    r,
+                    im,
+                    pairs[order],
+                    tol,
+                    gap if outer < gp.max_outer // 2 else 0.0,
+                    gp.max_iterations,
+                    omega=gp.relaxation,
+                    walls=walls,
+                    up=up,
+                    shock_sweeps=gp.shock_sweeps,
+                )
+                iters += it
+                contacts += int(touched.sum())
+                v = _contact_impulses(x, v, im, pairs[order][touched], gp, rest_speed, walls, gap)
+        return x, v, cert, pairs, (iters, contacts, missed, created)
+
     # -- the step --------------------------------------------------------------------------------
     def step(self, state: SPHState, dt: float) -> dict:
         """Advance ``state`` in place by ``dt`` [s] (see the module docstring for the phases).
@@ -809,63 +871,58 @@ class GranularSolver:
         missed = 0
         created = 0
         reverted = 0
-        known = None  # sorted pair keys of ``pairs``
+        regrid = 0
         iters = info["iterations"]
         contacts = info["contacts"]
-        for outer in range(gp.max_outer + 2):
-            with T("to_device"):
-                x32 = x.astype(np.float32)
-                state.positions.assign(x32)
-                state.velocities.assign(v.astype(np.float32))
-            with T("walls"):
-                self.sph.apply_boundaries(state, prev_positions=p_dev)
-                cert = self.certify(state, tol)
-            with T("to_host"):
-                x = state.positions.numpy().astype(np.float64)
-                v = state.velocities.numpy().astype(np.float64)
+        for attempt in range(2 if gp.contacts == "diagram" else 1):
+            if attempt == 1:
+                # the diagram's candidates did not converge: balls moving several radii per step
+                # (a 1:10 spray at 2 m/s, dt = 1/120) cross paths that the diagram of the end
+                # positions does not show, and the new contacts came one round at a time. Again
+                # from the SPH positions, with swept hash-grid candidates as ``contacts="grid"``
+                regrid = 1
+                with T("to_device"):
+                    state.positions.assign(x1.astype(np.float32))
+                with T("resolve"):
+                    reach = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", x1 - p, x1 - p)))) + 0.1 * float(
+                        r.min()
+                    )
+                    pairs = np.unique(np.concatenate([pairs, self.certify(state, -reach)]), axis=0)
+                    x, v, info = resolve_overlaps(
+                        p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls, up=up, rest_speed=rest_speed
+                    )
+                    iters += info["iterations"]
+                    contacts += info["contacts"]
+            x, v, cert, pairs, st = self._settle(state, x, v, p, p_dev, x1, r, im, pairs, tol, gap, walls, up,
+                                                 rest_speed)
+            iters += st[0]
+            contacts += st[1]
+            missed += st[2]
+            created += st[3]
             if len(cert) == 0:
                 break
-            with T("resolve"):
-                if known is None:
-                    known = np.sort(_pair_keys(pairs, n))  # sorted: one search per check, no np.isin sort
-                new = cert[~_in_sorted(known, _pair_keys(cert, n))]
-                if len(new):
-                    nk = np.sort(_pair_keys(new, n))
-                    known = np.insert(known, np.searchsorted(known, nk), nk)
-                    # overlapping where the diagram was built but no face there (a third ball covers
-                    # their common boundary), else the resolution's own moves made the contact
-                    k = int((_overlaps(_round32(x1), r, new)[0] > tol).sum())
-                    missed += k
-                    created += len(new) - k
-                    pairs = np.concatenate([pairs, new])
-                if outer < gp.max_outer:
-                    order = _sweep_order(x, pairs, up)
-                    # the second half of the rounds aims at contact, not the gap: balls that fit
-                    # their container exactly (a lattice as wide as the box) have no room for a gap
-                    # per contact, and were reverted to their start every step (frozen)
-                    x, touched, it, ok = _separate(
-                        x,
-                        r,
-                        im,
-                        pairs[order],
-                        tol,
-                        gap if outer < gp.max_outer // 2 else 0.0,
-                        gp.max_iterations,
-                        omega=gp.relaxation,
-                        walls=walls,
-                        up=up,
-                        shock_sweeps=gp.shock_sweeps,
-                    )
-                    iters += it
-                    contacts += int(touched.sum())
-                    v = _contact_impulses(x, v, im, pairs[order][touched], gp, rest_speed, walls, gap)
-                else:
-                    x, k = _revert(x, p, r, cert, pairs, tol)
-                    reverted += k
-        else:
-            with T("to_device"):
-                state.positions.assign(x.astype(np.float32))
-                state.velocities.assign(v.astype(np.float32))
+        if len(cert):
+            # still overlapping after every round: the balls of overlapping pairs go back to their
+            # start positions (overlap-free), and the hash grid certifies again, since a ball put
+            # back can overlap one that moved into its place (12.8 r_min when only known pairs
+            # were checked), until nothing overlaps
+            bad = np.zeros(n, dtype=bool)
+            while len(cert):
+                grow = np.zeros(n, dtype=bool)
+                grow[cert.ravel()] = True
+                grow &= ~bad
+                if not grow.any():
+                    break  # the start itself overlaps there: nothing to go back to
+                bad |= grow
+                x[bad] = p[bad]
+                with T("to_device"):
+                    state.positions.assign(x.astype(np.float32))
+                    state.velocities.assign(v.astype(np.float32))
+                with T("walls"):
+                    cert = self.certify(state, tol)
+                new = np.unique(cert, axis=0) if len(cert) else cert
+                pairs = np.unique(np.concatenate([pairs, new]), axis=0) if len(new) else pairs
+            reverted = int(bad.sum())
         removed = 0.0
         if gp.energy_cap:
             with T("resolve"):
@@ -880,6 +937,7 @@ class GranularSolver:
             "missed_pairs": missed,
             "new_pairs": created,
             "reverted": reverted,
+            "regrid": regrid,
             "diagram": mode,
             "pairs": int(len(pairs)),
             "energy_removed": removed,
@@ -891,45 +949,34 @@ def cap_energy(p, v0, x, v, x1, m, g):
     """Phase 6 of the step: no gain of kinetic plus gravitational energy the step can take back.
 
     ``E = sum m (|v|^2 / 2 - g . x)`` before the step (positions ``p``, velocities ``v0``) and after
-    it (``x``, ``v``). The SPH substeps never raised it in the scenes (measured); the contact phase
-    can, where it pushes balls up that the SPH motion had pressed together (a few 1e-4 J/kg per
-    frame in a settling 1:10 pile). A gain is taken from the kinetic energy of the balls the
-    contact phase or the walls moved (final position != the SPH position ``x1``): their velocities
-    are scaled by one factor, down to zero at most, so the gain left is what their kinetic energy
-    cannot pay (a resting ball lifted). Arrays: (n, 3) [m], [m/s]; ``m`` (n,) [kg]; ``g`` (3,)
-    [m/s^2]. Returns (velocities, energy removed [J])."""
+    it (``x``, ``v``). The contact phase can raise it, where it pushes balls up that the SPH motion
+    had pressed together (a few 1e-4 J/kg per frame in a settling 1:10 pile), and so can the SPH
+    substeps, where pressure in a dense packing turns compression into motion (a resting lattice of
+    touching balls: +1.6e-3 J/kg in its first step, the pile rising by 0.7 mm in ten steps; the cup
+    scene's pile +1e-3 J/kg in single steps). A gain is taken first from the kinetic energy of the
+    balls the contact phase or the walls moved (final position != the SPH position ``x1``), then,
+    if that is not enough, from every ball: velocities scaled by one factor per stage, down to zero
+    at most, so the gain left is what no kinetic energy can pay (a resting ball lifted). Arrays:
+    (n, 3) [m], [m/s]; ``m`` (n,) [kg]; ``g`` (3,) [m/s^2]. Returns (velocities, energy removed
+    [J])."""
     e0 = float((m * (0.5 * np.einsum("ij,ij->i", v0, v0) - p @ g)).sum())
     e1 = float((m * (0.5 * np.einsum("ij,ij->i", v, v) - x @ g)).sum())
     gain = e1 - e0
     if not gain > 0.0:
         return v, 0.0
-    moved = (x != x1).any(axis=1)
-    k = float(0.5 * (m[moved] * np.einsum("ij,ij->i", v[moved], v[moved])).sum())
-    if not k > 0.0:
-        return v, 0.0
     v = v.copy()
-    v[moved] *= np.sqrt(max(k - gain, 0.0) / k)
-    return v, min(gain, k)
+    removed = 0.0
+    for sel in ((x != x1).any(axis=1), np.ones(len(m), dtype=bool)):
+        k = float(0.5 * (m[sel] * np.einsum("ij,ij->i", v[sel], v[sel])).sum())
+        if not k > 0.0:
+            continue
+        take = min(gain - removed, k)
+        v[sel] *= np.sqrt(max(k - take, 0.0) / k)
+        removed += take
+        if removed >= gain:
+            break
+    return v, removed
 
 
 def _pair_keys(pairs, n):
     return pairs[:, 0].astype(np.int64) * n + pairs[:, 1]
-
-
-def _revert(x, p, r, cert, pairs, tol):
-    """Return balls of overlapping pairs to their (overlap-free) start positions until none overlap."""
-    x = x.copy()
-    bad = np.zeros(len(r), dtype=bool)
-    bad[cert.ravel()] = True
-    allp = np.unique(np.concatenate([pairs, cert]), axis=0)
-    while True:
-        x[bad] = p[bad]
-        ov, _, _ = _overlaps(_round32(x), r, allp)
-        hit = allp[ov > tol].ravel()
-        new = np.zeros_like(bad)
-        new[hit] = True
-        new &= ~bad
-        if not new.any():
-            break
-        bad |= new
-    return x, int(bad.sum())
