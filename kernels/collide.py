@@ -36,6 +36,8 @@ import warp as wp
 # forward-only kernels: no adjoint code (smaller, faster CPU builds)
 wp.set_module_options({"enable_backward": False})
 
+#: relative inward margin of the cylinder's radial limits: two float32 ulps of the coordinates
+F32_MARGIN = wp.constant(2.4e-7)
 MESH_NONE = wp.constant(0)
 MESH_OUTSIDE = wp.constant(1)
 MESH_INSIDE = wp.constant(2)
@@ -116,18 +118,34 @@ def collide_plane(x: wp.vec3, v: wp.vec3, r: float, plane: wp.vec4, b: Boundarie
 
 
 @wp.func
+def add_inward(a: float, b: float, side: float):
+    """``a + b`` in float32, rounded towards ``side`` (+1: up, -1: down) when it is not exact
+    (TwoSum error term), so that the limit it gives is never past the exact one."""
+    s = a + b
+    bb = s - a
+    err = (a - (s - bb)) + (b - bb)
+    if err * side > 0.0:
+        s = s + side * wp.abs(s) * 1.1920929e-07
+    return s
+
+
+@wp.func
 def collide_box(x: wp.vec3, v: wp.vec3, r: float, b: Boundaries):
     """Keep a ball inside the axis-aligned box ``[b.box_lo, b.box_hi]`` [m]."""
     lo = b.box_lo
     hi = b.box_hi
     for k in range(3):
         n = wp.vec3(0.0)
-        if x[k] < lo[k] + r:
-            x[k] = lo[k] + r
+        # the limits rounded inwards: lo + r rounds to either side, and a ball placed there was
+        # up to half an ulp (1e-9 m at 0.02 m: 2e-6 r_min) through the wall
+        a = add_inward(lo[k], r, 1.0)
+        z = add_inward(hi[k], -r, -1.0)
+        if x[k] < a:
+            x[k] = a
             n[k] = 1.0
             v = reflect_velocity(v, n, b)
-        elif x[k] > hi[k] - r:
-            x[k] = hi[k] - r
+        elif x[k] > z:
+            x[k] = z
             n[k] = -1.0
             v = reflect_velocity(v, n, b)
     return x, v
@@ -143,25 +161,31 @@ def collide_cylinder(x: wp.vec3, v: wp.vec3, x_prev: wp.vec3, r: float, b: Bound
     d = wp.vec2(x[0] - c[0], x[1] - c[1])
     rho = wp.length(d)
     below_rim = x[2] < b.cyl_z1 or b.cyl_closed_top != 0
+    # limits moved inwards by float32 round-off of the placed point (see collide_box)
+    m = F32_MARGIN * wp.float32(2.0) * (wp.abs(c[0]) + wp.abs(c[1]) + R)
+    r_in = R - r - m
+    r_out = R + r + m
+    z_lo = add_inward(b.cyl_z0, r, 1.0)
+    z_hi = add_inward(b.cyl_z1, -r, -1.0)
     if was_inside:
-        if below_rim and rho > R - r:
+        if below_rim and rho > r_in:
             u = wp.vec2(1.0, 0.0)
             if rho > 0.0:
                 u = d / rho
-            x = wp.vec3(c[0] + u[0] * (R - r), c[1] + u[1] * (R - r), x[2])
+            x = wp.vec3(c[0] + u[0] * r_in, c[1] + u[1] * r_in, x[2])
             v = reflect_velocity(v, wp.vec3(-u[0], -u[1], 0.0), b)
-        if x[2] < b.cyl_z0 + r:
-            x = wp.vec3(x[0], x[1], b.cyl_z0 + r)
+        if x[2] < z_lo:
+            x = wp.vec3(x[0], x[1], z_lo)
             v = reflect_velocity(v, wp.vec3(0.0, 0.0, 1.0), b)
-        if b.cyl_closed_top != 0 and x[2] > b.cyl_z1 - r:
-            x = wp.vec3(x[0], x[1], b.cyl_z1 - r)
+        if b.cyl_closed_top != 0 and x[2] > z_hi:
+            x = wp.vec3(x[0], x[1], z_hi)
             v = reflect_velocity(v, wp.vec3(0.0, 0.0, -1.0), b)
     else:
-        if x[2] < b.cyl_z1 and x[2] > b.cyl_z0 - r and rho < R + r:
+        if x[2] < b.cyl_z1 and x[2] > b.cyl_z0 - r and rho < r_out:
             u = wp.vec2(1.0, 0.0)
             if rho > 0.0:
                 u = d / rho
-            x = wp.vec3(c[0] + u[0] * (R + r), c[1] + u[1] * (R + r), x[2])
+            x = wp.vec3(c[0] + u[0] * r_out, c[1] + u[1] * r_out, x[2])
             v = reflect_velocity(v, wp.vec3(u[0], u[1], 0.0), b)
     return x, v
 

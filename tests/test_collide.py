@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+import warp as wp
 
 from vdswarp.sph import WATER, Cylinder, Emitter, SPHModel, SPHSolver, apply_boundaries, load_mesh
 
@@ -126,6 +127,38 @@ def test_plane_box_cylinder_keep_balls_at_distance_r():
     rad = np.linalg.norm(x[:, :2], axis=1)
     assert (rad <= 0.06 - r + tol).all() and (x[:, 2] <= 0.1 - r + tol).all()
     assert np.isfinite(s.velocities.numpy()).all()
+
+
+def test_box_and_cylinder_limits_never_round_through_the_wall():
+    """float32 ``lo + r`` rounds to either side: balls placed on a box wall were up to half an ulp
+    through it (5e-10 m at 0.02 m: 1e-6 r_min of a 0.5 mm ball), and on a cylinder's wall up to
+    8e-6 r_min. Exactly (float64 of the float32 result): x - r >= lo, x + r <= hi, floor, rim top."""
+    rng = np.random.default_rng(4)
+    n = 4000
+    r = rng.uniform(0.0005, 0.005, n).astype(np.float32).astype(np.float64)
+    lo, hi = np.array([0.013, -0.021, 0.0007]), np.array([0.0731, 0.0419, 0.0913])
+    params = WATER.replace(particle_radius=0.001, smoothing_length=0.004)
+    box = SPHModel(params, box=(lo, hi), device=DEVICE)
+    x1 = np.where(rng.random((n, 3)) < 0.5, lo, hi) + rng.normal(scale=1e-3, size=(n, 3))
+    s = _state(box, x1, np.zeros((n, 3)), r)
+    apply_boundaries(box, s, prev_positions=s.positions)
+    x = s.positions.numpy().astype(np.float64)
+    lo32, hi32 = lo.astype(np.float32).astype(np.float64), hi.astype(np.float32).astype(np.float64)
+    assert ((x - r[:, None] >= lo32) & (x + r[:, None] <= hi32)).all()
+    wall = Cylinder((0.011, -0.007), 0.031, 0.0023, 0.05, closed_top=True)
+    cyl = SPHModel(params, cylinder=wall, device=DEVICE)
+    ang = rng.uniform(0, 2 * np.pi, n)
+    x1 = np.column_stack([0.011 + 0.0305 * np.cos(ang), -0.007 + 0.0305 * np.sin(ang),
+                          rng.uniform(0.0, 0.052, n)])
+    s = _state(cyl, x1, np.zeros((n, 3)), r)
+    x0 = x1.copy()
+    x0[:, :2] = [0.011, -0.007]
+    x0[:, 2] = 0.025
+    apply_boundaries(cyl, s, prev_positions=wp.array(x0.astype(np.float32), dtype=wp.vec3, device=DEVICE))
+    x = s.positions.numpy().astype(np.float64)
+    rho = np.linalg.norm(x[:, :2] - np.array([0.011, -0.007]).astype(np.float32), axis=1)
+    assert (rho + r <= np.float32(0.031)).all()
+    assert (x[:, 2] - r >= np.float32(0.0023)).all() and (x[:, 2] + r <= np.float32(0.05)).all()
 
 
 def test_reflection_restitution_and_friction():
