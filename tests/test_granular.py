@@ -344,7 +344,7 @@ def _spray(seed=3, speed=2.0):
     return model, model.state(x, radii=r, velocities=v)
 
 
-@pytest.mark.parametrize("max_outer", [8, 1])
+@pytest.mark.parametrize("max_outer", [24, 1])
 def test_fast_polydisperse_spray_ends_every_step_without_overlap(max_outer):
     """A 1:10 spray at 2 m/s (several radii per step): the diagram of the end positions misses
     contacts made on the way, the rounds did not converge, and the balls put back at their start
@@ -359,5 +359,5 @@ def test_fast_polydisperse_spray_ends_every_step_without_overlap(max_outer):
         stats = solver.step(state, 1 / 120)
         x = state.positions.numpy().astype(np.float64)
         assert max_ov(x, r) <= 1e-6 * r.min()
-        if max_outer == 8:
+        if max_outer == 24:
             assert stats["reverted"] == 0

@@ -145,7 +145,10 @@ class GranularParams:
         shock_sweeps: how many of those sweeps use shock propagation (the lower ball of a pair
             holds still); None (default): ``max_iterations // 2``; 0: inverse-mass weights only
             (calmer settled piles, see the module docstring).
-        max_outer: rounds of walls + re-separation.
+        max_outer: rounds of walls + re-separation (a converged step stops early). 8 were too
+            few for a landing 10,000-ball column: the rounds switched to the contact target after 4
+            and stalled at a few pairs, and most landing steps reverted 5,000-8,600 balls (frozen);
+            with 24 (the gap for 12 rounds) every landing step converged in at most 9.
         velocity_passes: Gauss-Seidel sweeps of the contact impulses.
         diagram_device: Warp device of the Voronoi diagram ("cpu").
         diagram_update: repair the previous diagram (``Diagram.update``) instead of rebuilding.
@@ -171,7 +174,7 @@ class GranularParams:
     tolerance: float = 1e-6
     max_iterations: int = 200
     shock_sweeps: int | None = None
-    max_outer: int = 8
+    max_outer: int = 24
     velocity_passes: int = 8
     diagram_device: str = "cpu"
     diagram_update: bool = True  # Diagram.update: exact (equals build), ~0.7 x its cost
@@ -872,6 +875,7 @@ class GranularSolver:
         created = 0
         reverted = 0
         regrid = 0
+        cert = np.zeros((0, 2), dtype=np.int64)
         iters = info["iterations"]
         contacts = info["contacts"]
         for attempt in range(2 if gp.contacts == "diagram" else 1):
@@ -879,15 +883,13 @@ class GranularSolver:
                 # the diagram's candidates did not converge: balls moving several radii per step
                 # (a 1:10 spray at 2 m/s, dt = 1/120) cross paths that the diagram of the end
                 # positions does not show, and the new contacts came one round at a time. Again
-                # from the SPH positions, with swept hash-grid candidates as ``contacts="grid"``
+                # from the SPH positions, with every pair that the motion lets meet a ball still
+                # overlapping (_swept_pairs: a few balls against all, not all pairs within the
+                # largest motion, which made a landing 10k column's step 9 s)
                 regrid = 1
-                with T("to_device"):
-                    state.positions.assign(x1.astype(np.float32))
                 with T("resolve"):
-                    reach = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", x1 - p, x1 - p)))) + 0.1 * float(
-                        r.min()
-                    )
-                    pairs = np.unique(np.concatenate([pairs, self.certify(state, -reach)]), axis=0)
+                    swept = _swept_pairs(p, x1, r, np.unique(cert))
+                    pairs = np.unique(np.concatenate([pairs, swept]), axis=0)
                     x, v, info = resolve_overlaps(
                         p, x1, v1, r, m, pairs, params=gp, gap=gap, walls=walls, up=up, rest_speed=rest_speed
                     )
@@ -976,6 +978,27 @@ def cap_energy(p, v0, x, v, x1, m, g):
         if removed >= gain:
             break
     return v, removed
+
+
+def _swept_pairs(p, x1, r, balls, chunk=256):
+    """Pairs (k, 2), i < j, with i or j in ``balls`` that can touch during the motion p -> x1:
+    |x1_i - x1_j| < r_i + r_j + |d_i| + |d_j| + 0.1 r_min, d = x1 - p (the gap at the end bounds
+    the gap on the way by the two path lengths). Brute force over all balls per chunk of
+    ``balls``: O(len(balls) n)."""
+    d = np.linalg.norm(x1 - p, axis=1)
+    slack = r + d
+    eps = 0.1 * float(r.min())
+    out = []
+    for k in range(0, len(balls), chunk):
+        b = balls[k:k + chunk]
+        dist = np.linalg.norm(x1[b][:, None, :] - x1[None, :, :], axis=2)
+        bi, j = np.nonzero(dist < slack[b][:, None] + slack[None, :] + eps)
+        i = b[bi]
+        keep = i != j
+        out.append(np.column_stack([np.minimum(i, j)[keep], np.maximum(i, j)[keep]]))
+    if not out:
+        return np.zeros((0, 2), dtype=np.int64)
+    return np.unique(np.concatenate(out).astype(np.int64), axis=0)
 
 
 def _pair_keys(pairs, n):
