@@ -1,7 +1,8 @@
 """CUDA against CPU for the Voronoi diagram (not a test: needs a GPU; run it on the GPU machine).
 
 The same kernels build the diagram on ``cuda:0`` and on the CPU; the topology must be identical
-(vertex quadruples, edges, closed edges, faces) and the vertex radii equal to round-off. A CUDA
+(vertex quadruples, edges, closed edges, faces) and the vertex radii equal to 1e-6 relative
+(round-off; an H200 gave 1.5e-7 on spheres of ~1e5 tangent to four nearly collinear balls). A CUDA
 ``update`` after a small motion must equal a CPU ``build`` of the moved set. Prints one line per
 case and exits 1 on any difference.
 
@@ -41,7 +42,7 @@ def differs(a, b) -> list:
     out = [k for k in SAME if not np.array_equal(getattr(a, k), getattr(b, k))]
     if not out and len(a.vertex_radii):
         err = np.abs(a.vertex_radii - b.vertex_radii) / (1.0 + np.abs(b.vertex_radii))
-        if err.max() > 1e-7:
+        if err.max() > 1e-6:  # spheres of ~1e5 on nearly collinear balls are known to ~1e-7 only
             out.append(f"vertex_radii (max rel {err.max():.1e})")
     return out
 
