@@ -537,6 +537,38 @@ def test_update_never_reports_one_sphere_twice():
         np.testing.assert_array_equal(getattr(du, k), getattr(db, k))
 
 
+def test_update_keeps_no_old_vertex_a_ball_enters_near_the_far_radius():
+    """Eight equal balls of an hcp lattice (jitter 1e-5) moved by ~1e-6: an old vertex of t = 1.27e5
+    (the far radius 1.31e5) that ball 4 now enters by 1.25e-7 (checked in 60 digits) was kept, its
+    tolerance 1e-12 x (r_max + |t|) = 1.27e-7 being just above; build drops it. Kept vertices are
+    now checked to 1e-13 (the same work on random 10k and 3dlb)."""
+    c = np.array([
+        [8.000008384091872, 4.6188036430212, 0.8164918194273018],
+        [0.4999792392529861, 0.8660349639325764, 4.898972026599642],
+        [2.4999861087070236, 4.3301399351802035, 4.898988589085],
+        [1.0467136898632311e-05, 1.012474766135102e-05, 6.531975880187354],
+        [0.4999930325853507, 0.866038416842262, 6.531948963317598],
+        [1.0000063472382021, 1.7320630386564158, 6.5319679811133975],
+        [1.9999899456638253, 3.464104551220766, 8.164971555543186],
+        [5.999999403380611, 4.618809338166, 8.981469733558823],
+    ])
+    step = np.array([
+        [8.033770662052575e-07, -3.854276657833111e-07, -1.418485645499068e-06],
+        [6.812907887843167e-08, -8.926295602673662e-07, 1.340065569621629e-07],
+        [-1.0000781980323836e-06, 6.42590379129615e-07, -9.164501717506823e-07],
+        [-5.365658243786057e-07, -5.323828086880564e-07, 3.253604230479823e-07],
+        [-3.1302120045983983e-07, 5.609086056734824e-07, -9.326045482538348e-07],
+        [2.9236616838623775e-07, 2.837777479669512e-07, -2.699457004595729e-07],
+        [-6.574985000895595e-11, 1.519948077621791e-06, 3.776231523033857e-07],
+        [1.4748565009270465e-06, -4.87823820449762e-07, -3.619072099780851e-07],
+    ])
+    r = np.full(8, 0.4)
+    d = voronoi.build(c, r)
+    du, db = d.update(c + step), voronoi.build(c + step, r)
+    for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"):
+        np.testing.assert_array_equal(getattr(du, k), getattr(db, k))
+
+
 def _lex(rows):
     return np.lexsort(rows.T[::-1])
 

@@ -1997,8 +1997,10 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     dup[o[1:][same]] = True
     dup[o[:-1][same]] = True
     # a sphere the motion took past the far radius is at infinity now, as in a build (the huge
-    # spheres under a bed resting on a plane swing by ~1e5 x the motion)
-    ok = ~b.entered(pp, pt, 1.0e-12) & (proot >= 0) & ~dup & (pt <= b.t_far)
+    # spheres under a bed resting on a plane swing by ~1e5 x the motion). Emptiness to 1e-13 x
+    # (r_max + |t|): at 1e-12 a sphere of 1.27e5 that a ball entered by 1.25e-7 was kept, which a
+    # build drops (the same work on random 10k and 3dlb)
+    ok = ~b.entered(pp, pt, 1.0e-13) & (proot >= 0) & ~dup & (pt <= b.t_far)
     # prior index of each old vertex row (-1: not kept)
     pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
