@@ -1352,14 +1352,28 @@ def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
     if len(F) == 0 or len(table.t) == 0:
         return
     quads = table.quads
-    tkeys = np.stack([_triple_key(np.delete(quads, s, axis=1), n) for s in range(4)], axis=1)
+    # sorted indexes (no scan of the table or the edges per triple: a large two-radius lattice
+    # has thousands of such triples)
+    tkeys = np.stack([_triple_key(np.delete(quads, s, axis=1), n) for s in range(4)], axis=1).ravel()
+    t_order = np.argsort(tkeys, kind="stable")
+    t_sorted = tkeys[t_order]
     fkeys = _triple_key(F[:, :3], n)
+    f_order = np.argsort(fkeys, kind="stable")
+    F, fkeys = F[f_order], fkeys[f_order]
     er = np.concatenate(edge_rec) if edge_rec else np.zeros((0, 6), dtype=np.int64)
     erkeys = _triple_key(np.sort(er[:, :3], axis=1), n)
+    e_order = np.argsort(erkeys, kind="stable")
+    e_sorted = erkeys[e_order]
+
+    def edge_rows(key):
+        return e_order[np.searchsorted(e_sorted, key, "left"):np.searchsorted(e_sorted, key, "right")]
+
     joined = []
-    for key in np.unique(fkeys):
-        tri = F[fkeys == key][0, :3]
-        rows = np.nonzero((tkeys == key).any(axis=1))[0]
+    keys, starts, counts = np.unique(fkeys, return_index=True, return_counts=True)
+    for key, f0, fc in zip(keys, starts, counts, strict=True):
+        tri = F[f0, :3]
+        lo_, hi_ = np.searchsorted(t_sorted, key, "left"), np.searchsorted(t_sorted, key, "right")
+        rows = np.unique(t_order[lo_:hi_] // 4)
         if len(rows) < 2:
             continue
         ct, rt = c[tri], r[tri]
@@ -1373,8 +1387,8 @@ def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
         th = np.arctan2(rel @ e2, rel @ e1)
         axial = rel @ u
         rho = np.linalg.norm(rel - axial[:, None] * u, axis=1)
-        mine = er[erkeys == key]
-        for v in F[fkeys == key, 3]:
+        mine = er[edge_rows(key)]
+        for v in F[f0:f0 + fc, 3]:
             iv = int(np.nonzero(rows == v)[0][0]) if (rows == v).any() else -1
             if iv < 0:
                 continue
@@ -1401,13 +1415,14 @@ def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
             tm = float(np.min(np.linalg.norm(ct - pm, axis=1) - rt))
             if b.entered(pm[None], np.array([tm]), 1.0e-7)[0]:
                 continue
-            joined.append((tri, v, w))
+            joined.append((tri, key, v, w))
     if not joined:
         return
     out = [er]
-    for tri, v, w in joined:
-        hit = (erkeys == _triple_key(np.sort(tri)[None], n)[0]) & (er[:, 3] == v) & (er[:, 4] < 0)
-        if hit.any():
+    for tri, key, v, w in joined:
+        cand = edge_rows(key)
+        hit = cand[(er[cand, 3] == v) & (er[cand, 4] < 0)]
+        if len(hit):
             er[hit, 4] = w
         else:
             out.append(np.array([[*np.sort(tri), v, w, 1]], dtype=er.dtype))
