@@ -36,8 +36,8 @@ import warp as wp
 # forward-only kernels: no adjoint code (smaller, faster CPU builds)
 wp.set_module_options({"enable_backward": False})
 
-#: relative inward margin of the cylinder's radial limits: two float32 ulps of the coordinates
-F32_MARGIN = wp.constant(2.4e-7)
+#: relative inward margin of the cylinder's radial limits: four float32 ulps of the coordinates
+F32_MARGIN = wp.constant(4.8e-7)
 MESH_NONE = wp.constant(0)
 MESH_OUTSIDE = wp.constant(1)
 MESH_INSIDE = wp.constant(2)
@@ -162,7 +162,7 @@ def collide_cylinder(x: wp.vec3, v: wp.vec3, x_prev: wp.vec3, r: float, b: Bound
     rho = wp.length(d)
     below_rim = x[2] < b.cyl_z1 or b.cyl_closed_top != 0
     # limits moved inwards by float32 round-off of the placed point (see collide_box)
-    m = F32_MARGIN * wp.float32(2.0) * (wp.abs(c[0]) + wp.abs(c[1]) + R)
+    m = F32_MARGIN * (wp.abs(c[0]) + wp.abs(c[1]) + R)
     r_in = R - r - m
     r_out = R + r + m
     z_lo = add_inward(b.cyl_z0, r, 1.0)

@@ -72,7 +72,8 @@ One :meth:`GranularSolver.step` of length ``dt`` [s] (thesis section 6.2, Figure
    lattice exactly as wide as its box has no room for: it was reverted every step). With diagram
    candidates that do not converge so (balls moving several radii per step cross paths the
    diagram of the end positions does not show) the resolution runs once more from the SPH
-   positions with swept hash-grid candidates, as ``contacts="grid"`` (``stats["regrid"]``). Balls
+   positions, adding every pair that the motion lets meet a ball still overlapping
+   (:func:`_swept_pairs`, ``stats["regrid"]``). Balls
    that still cannot be separated return to their start positions (``stats["reverted"]``), which
    were overlap-free, and the hash grid certifies again after each return (a ball put back can
    overlap one that moved into its place), so the step always ends with no overlap beyond
@@ -922,8 +923,8 @@ class GranularSolver:
                     state.velocities.assign(v.astype(np.float32))
                 with T("walls"):
                     cert = self.certify(state, tol)
-                new = np.unique(cert, axis=0) if len(cert) else cert
-                pairs = np.unique(np.concatenate([pairs, new]), axis=0) if len(new) else pairs
+                if len(cert):
+                    pairs = np.unique(np.concatenate([pairs, cert]), axis=0)
             reverted = int(bad.sum())
         removed = 0.0
         if gp.energy_cap:

@@ -1303,20 +1303,16 @@ def _trace_all(
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
     b.rounds = rounds
-    if prior is None and not b.filter_hits and len(table.t):
-        # a build whose traces met a sphere that a ball enters (a near-singular cut missed a
-        # root: two-radius lattices moved by 1e-6, 21 of 104 vertices in one set) restarts as
-        # after a run-away, keeping only empty spheres; one pass over the vertices, ~2% of a build
-        if b.entered(table.p, table.t, 1.0e-7).any():
-            raise _Runaway()
-    if prior is not None and nv_prior < len(table.t):
-        # an update or insertion traces from kept vertices; one kept only to round-off (four
-        # nearly collinear equal balls: a sphere of ~1e5 known to 2e-3, a fifth ball on it to
-        # 1e-10) can be a start that a ball is already inside, and its traces run on through
-        # spheres that ball enters (a 6^3 lattice moved by 1e-5: 6 such vertices, one entered by
-        # 2.0). The new vertices are checked (a few % of them); a non-empty one means build
-        new = np.arange(nv_prior, len(table.t))
-        if b.entered(table.p[new], table.t[new], 1.0e-7).any():
+    # every vertex the tracing found must be an empty sphere, else _Runaway: a build restarts
+    # keeping only empty spheres (a near-singular cut missed a root: two-radius lattices moved by
+    # 1e-6, 21 of 104 vertices in one set; one pass over the vertices, ~2% of a build); an update
+    # or insertion becomes a build (it checks only the vertices it traced anew, a few %: a vertex
+    # kept to round-off -- four nearly collinear equal balls, a sphere of ~1e5 known to 2e-3, a
+    # fifth ball on it to 1e-10 -- can be a start that a ball is already inside, and a 6^3
+    # lattice moved by 1e-5 got 6 vertices that ball entered, one by 2.0)
+    first = 0 if prior is None else nv_prior
+    if not b.filter_hits and first < len(table.t):
+        if b.entered(table.p[first:], table.t[first:], 1.0e-7).any():
             raise _Runaway()
     if b.failed_closed:
         _close_collinear(b, table, edge_rec)
