@@ -1937,8 +1937,6 @@ def hull_clear(
                 if not corner_cell(M, Dl, clo, clo + wp.vec3d(g.h, g.h, g.h), rmax):
                     continue
                 cell = (kk * g.ny + jj) * g.nx + ii
-                # the box of the cell's balls (no slack of rmax): most cells near the arc hold no
-                # ball that can pass, and are left before their balls are read
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                     se = g.cell_spheres[q]
                     if corner_in(M, Dl, wp.vec3d(se[0], se[1], se[2]), se[3]):
