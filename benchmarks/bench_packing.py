@@ -60,6 +60,10 @@ def cases(quick):
             yield ("cyl-var", f"cylinder D=H={D} rmin={rm}", ("cyl", D), dict(rmin=float(rm)), T74.get((D, rm)), "7.4 VE")
     for name in ("bunny", "kitten"):
         yield ("mesh", f"{name} diag 100, rmin 0.9 rmax 50", ("mesh", name), dict(rmin=0.9, rmax=50.0), None, "Fig 7.15-7.17")
+    # not the thesis's set-up: the rmin at which the bunny's largest-first packing reaches 0.85
+    # (``--only mesh-fine``, not in ``--quick``; see benchmarks/README.md and packing_voids.py)
+    for rm in () if quick else (0.6, 0.45):
+        yield ("mesh-fine", f"bunny diag 100, rmin {rm:g} rmax 50", ("mesh", "bunny"), dict(rmin=rm, rmax=50.0), None, "-")
 
 
 def _run(spec, kw, q):
