@@ -8,6 +8,7 @@ the ball sets in ../shared/data/balls, plus the cost of ``update`` after a small
     python benchmarks/bench_voronoi.py --sizes 1000000 --device cuda:0 --no-files
     python benchmarks/bench_voronoi.py --sizes --no-files --update-sizes 10000 100000 --breakdown
     python benchmarks/bench_voronoi.py --sizes --no-files --no-update --degenerate
+    python benchmarks/bench_voronoi.py --sizes 3000 --no-files --no-update --outlier 1000 10000
 
 ``--breakdown``: for the update cases, the seconds spent in each Warp kernel during ``update``
 (wall time of its launches) and the rest (numpy and Python).
@@ -41,6 +42,10 @@ def one_case(spec: str, device: str, repeat: int, threads: int = 1, breakdown: b
         c, r = random_balls(int(spec.split(":")[1]), seed=0)
     elif spec.startswith("update:"):
         c, r = random_balls(int(spec.split(":")[1]), seed=0)
+    elif spec.startswith("outlier:"):  # random N plus one ball of radius 1 at (D, 0, 0)
+        _, n_s, d_s = spec.split(":")
+        c, r = random_balls(int(n_s), seed=0)
+        c, r = np.vstack([c, [[float(d_s), 0.0, 0.0]]]), np.append(r, 1.0)
     elif spec.startswith("grid:"):  # M x M equal balls on a flat square grid (z = 0)
         m = int(spec.split(":")[1])
         g = np.stack(np.meshgrid(np.arange(m), np.arange(m)), -1).reshape(-1, 2).astype(float)
@@ -105,6 +110,9 @@ def main() -> int:
     ap.add_argument("--degenerate", action="store_true",
                     help="also the slow degenerate sets: grids of 20x20 and 30x30 equal balls on a plane, "
                          "100 and 200 equal balls on one circle")
+    ap.add_argument("--outlier", type=float, nargs="*", default=[],
+                    help="also each random size with one more ball this far away (the grid is uniform "
+                         "over the bounding box: a stray ball coarsens it)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case:
@@ -115,6 +123,7 @@ def main() -> int:
         cases += [str(p) for p in sorted(BALLS.glob("*.xyzr"))]
     if not a.no_update:
         cases += [f"update:{n}" for n in a.update_sizes]
+    cases += [f"outlier:{n}:{d:g}" for n in a.sizes for d in a.outlier]
     if a.degenerate:
         cases += ["grid:20", "grid:30", "circle:100", "circle:200"]
     env = dict(os.environ, OMP_NUM_THREADS="1")
