@@ -12,8 +12,9 @@ distance from ``MeshContainer.clearance``):
 
 A bound for the outer shell: a ball of radius >= rmin touching a flat wall fills at most 2/3 of
 the prism over its footprint in the slab of depth rmin (cap volume over footprint x rmin:
-(rho - rmin/3) / (2 rho - rmin), 2/3 at rho = rmin), and footprints (disks) cover at most 0.9069
-of the wall (hexagonal), so that shell is at most ~0.60 full.
+(rho - rmin/3) / (2 rho - rmin), 2/3 at rho = rmin), and the footprints never overlap (each
+ball's part of the shell reaches up to depth rmin), so that shell is at most 2/3 full (~0.60 for
+equal balls, whose footprints cover at most 0.9069 of the wall).
 
     python benchmarks/packing_voids.py bunny --rmin 0.9 --rmax 50
     python benchmarks/packing_voids.py sphere --radius 10 --rmin 0.5 --rmax 5
