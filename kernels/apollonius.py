@@ -2526,6 +2526,11 @@ def vertices_entered(
         for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
             for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
+                # no ball of the cell can enter: P is at least max(t, 0) from the box of its balls
+                # and outside it (|c_x - P| - r_x >= that distance; an empty cell's box is empty)
+                dbox = box_dist2(g.cell_lo[cell], g.cell_hi[cell], P)
+                if dbox > wp.float64(0.0) and dbox >= wp.max(t, wp.float64(0.0)) * wp.max(t, wp.float64(0.0)) * wp.float64(1.0 + 1.0e-12):
+                    continue
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                     se = g.cell_spheres[q]
                     if wp.length(wp.vec3d(se[0], se[1], se[2]) - P) - se[3] < t - tol * (rmax + wp.abs(t)):
