@@ -1716,13 +1716,15 @@ def slide_face(
                         sc4 = g.cell_spheres[q]
                         C = wp.vec3d(sc4[0], sc4[1], sc4[2])
                         rc = sc4[3]
-                        if wp.length(C - A) >= ra + rc + two * tcap:
+                        dCA = wp.length(C - A)
+                        if dCA >= ra + rc + two * tcap:
                             continue
                         # a sphere of the slide (centre in the plane, radius <= tcap, centre ahead
                         # of p0 along w: the radius grows along the slide) touches the ball only
                         # within rc + tcap of the plane and not behind p0 by more: exact filters
-                        # before the trisector is built (~4x fewer of them)
-                        reach = (rc + tcap) * (one + wp.float64(1.0e-9))
+                        # before the trisector is built (seed_edges -35% on 3dlb); the margin
+                        # covers the round-off of the dot products (|C - A| may be ~ra >> rc)
+                        reach = (rc + tcap) * (one + wp.float64(1.0e-9)) + wp.float64(1.0e-12) * (dCA + ra + wp.abs(t0))
                         if wp.abs(wp.dot(C - A, v)) > reach or wp.dot(C - p0, w) < -reach:
                             continue
                         c = g.cell_balls[q]

@@ -1231,3 +1231,35 @@ def test_resting_bed_in_a_cup_has_no_merged_hull_vertex_and_updates_in_place(mon
     d1 = d0.update(c1)
     assert calls == []  # repaired in place, no fall-back build
     assert_same_diagram(d1, fresh)
+
+
+def test_seeds_that_reach_no_infinity_still_start_the_walk_at_infinity():
+    """Nine balls (stress regime near_hidden, seed 21): balls 0 and 1 lie 1e-9 outside being
+    hidden in 2 and 3, ball 5 is hidden in 8. Every seed met a closed edge or no third ball, so
+    nothing traced reached infinity, the walk at infinity never started, and the one vertex
+    (2, 3, 7, 8), with its four unbounded edges and the face (2, 8), was missing. The walk now
+    starts from crossings of the far sphere found directly. Oracle: brute force."""
+    a = np.array([
+        [-0.28776484979076133, 3.726823711801389, 2.9921168541331054, 0.7164466647823305],
+        [1.4357126855933067, 1.3535810285849363, 3.544880053313301, 0.501042539311063],
+        [0.19276812116230146, 3.371436086439105, 3.4523284215417656, 1.4707721818515234],
+        [1.8499874480215226, 1.6507011106994653, 3.649551994151796, 1.0214847898429662],
+        [3.087991355753626, 1.1176390901901636, 0.03549536886638586, 0.7396208736839106],
+        [2.973043288013482, 2.350596451537574, 0.6447225264798949, 0.7689245433179027],
+        [0.46522164149290135, 2.6486737489035543, 0.6945351694539663, 0.630137318950191],
+        [0.1468475996662809, 2.283646634672293, 1.493225527075744, 1.4478030772456405],
+        [3.057364839213712, 1.7522259122065005, 0.44008400157988886, 1.4730423315725067],
+    ])
+    c, r = a[:, :3], a[:, 3]
+    d = voronoi.build(c, r)
+    q, p, t = brute_vertices(c, r)
+    assert {tuple(x) for x in d.vertex_balls.tolist()} == {tuple(x) for x in q.tolist()} == {(2, 3, 7, 8)}
+    np.testing.assert_allclose(d.vertex_radii, t, rtol=1e-9)
+    assert (d.edge_vertices[:, 1] == -1).sum() == 4  # four edges from the vertex to infinity
+    faces = set(map(tuple, d.faces.tolist()))
+    assert {tuple(sorted(x)) for x in itertools.combinations((2, 3, 7, 8), 2)} <= faces
+    # an update of a small move equals the build of the moved set
+    c2 = c + np.random.default_rng(0).normal(scale=1e-3, size=c.shape)
+    du, db = d.update(c2), voronoi.build(c2, r)
+    assert np.array_equal(du.vertex_balls, db.vertex_balls) and np.array_equal(du.faces, db.faces)
+    assert np.array_equal(du.edge_balls, db.edge_balls)

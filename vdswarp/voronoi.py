@@ -1446,9 +1446,6 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     er = [x[x[:, 4] < 0] for x in edge_rec if len(x)]
     er = np.concatenate(er) if er else np.zeros((0, 6), np.int64)
     free = [np.sort(x, axis=1) for x in open_free if len(x)]
-    if not len(er) and not free:
-        return np.zeros(0, dtype=np.int64)
-    start = np.unique(np.concatenate([np.sort(er[:, :3], axis=1)] + free), axis=0)
     T = b.t_far
     tol = 1.0e-9 * b.grid.r_all
     d = b.device
@@ -1463,29 +1460,44 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
                 wp.array(tri.astype(np.int32), dtype=wp.vec3i, device=d), T, tol, P, ok, dr, kind], d)
         return P.numpy(), ok.numpy() != 0, dr.numpy(), kind.numpy()
 
-    key = _triple_key(start, n)
-    P, _, dr, kind = points(start, -1.0)
-    # crossings whose edge is traced already: a free edge has both; an edge (v, -1) traced with
-    # parameter direction dir (along the sorted triple) ends at mu -> sign(dir) inf on an open
-    # branch, and enters t > T at mu of sign -dir on an ellipse
-    # crossing keys: triple key * 2 + side
-    kparts = [np.repeat(_triple_key(x, n), 2) * 2 + np.tile([0, 1], len(x)) for x in free]
-    if len(er):
-        ek = _triple_key(er[:, :3], n)
-        row = np.searchsorted(key, ek)
-        is_open = kind[2 * row] == K.TRI_OPEN
-        side = np.where(is_open, er[:, 5] > 0, er[:, 5] < 0).astype(np.int64)
-        kparts.append(ek * 2 + side)
-    known = np.unique(np.concatenate(kparts)) if kparts else np.zeros(0, np.int64)
-    kk_arr = known // 2
-    # the walk starts from the known crossings (empty: their edges were traced up to them); rows
-    # of every crossing reached so far: (triples, points, inward directions), the known ones first
-    i0 = 2 * np.searchsorted(key, kk_arr) + known % 2
-    rows_t, rows_p, rows_d = start[i0 // 2], P[i0], dr[i0]
-    seen = known  # sorted keys of the rows
-    front = np.arange(len(known))
+    if not len(er) and not free:
+        # nothing traced reaches infinity: every seed met a closed edge or no third ball (balls
+        # nearly inside others, whose nearest by gap is their container: 9 balls of the stress
+        # regime near_hidden lost their one vertex and a face). The crossings of the far sphere
+        # are joined by its arcs, so one found directly starts the walk; all of them are new
+        # (traced inwards below)
+        hull = _hull_crossings(b, points)
+        if hull is None:
+            return np.zeros(0, dtype=np.int64)
+        known = np.zeros(0, dtype=np.int64)
+        rows_t, rows_p, rows_d, seen = hull
+        front = np.arange(len(rows_t))
+        kt = np.unique(rows_t, axis=0)
+    else:
+        start = np.unique(np.concatenate([np.sort(er[:, :3], axis=1)] + free), axis=0)
+        key = _triple_key(start, n)
+        P, _, dr, kind = points(start, -1.0)
+        # crossings whose edge is traced already: a free edge has both; an edge (v, -1) traced with
+        # parameter direction dir (along the sorted triple) ends at mu -> sign(dir) inf on an open
+        # branch, and enters t > T at mu of sign -dir on an ellipse
+        # crossing keys: triple key * 2 + side
+        kparts = [np.repeat(_triple_key(x, n), 2) * 2 + np.tile([0, 1], len(x)) for x in free]
+        if len(er):
+            ek = _triple_key(er[:, :3], n)
+            row = np.searchsorted(key, ek)
+            is_open = kind[2 * row] == K.TRI_OPEN
+            side = np.where(is_open, er[:, 5] > 0, er[:, 5] < 0).astype(np.int64)
+            kparts.append(ek * 2 + side)
+        known = np.unique(np.concatenate(kparts)) if kparts else np.zeros(0, np.int64)
+        kk_arr = known // 2
+        # the walk starts from the known crossings (empty: their edges were traced up to them); rows
+        # of every crossing reached so far: (triples, points, inward directions), the known ones first
+        i0 = 2 * np.searchsorted(key, kk_arr) + known % 2
+        rows_t, rows_p, rows_d = start[i0 // 2], P[i0], dr[i0]
+        seen = known  # sorted keys of the rows
+        front = np.arange(len(known))
+        kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
     # (ridge pair, third ball) of every known crossing, sorted by pair: walk candidates
-    kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
     pairs3 = np.concatenate([kt[:, [0, 1]], kt[:, [0, 2]], kt[:, [1, 2]]])
     thirds = np.concatenate([kt[:, 2], kt[:, 1], kt[:, 0]])
     pk = pairs3[:, 0] * n + pairs3[:, 1]
@@ -1573,6 +1585,41 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     b.work["far_new_vertices"] = int(is_new.sum())
     open_free.append(ft[~hit & ((f & 8) == 0)])
     return np.unique(ids[is_new])
+
+
+#: directions whose extreme balls are hull candidates for :func:`_hull_crossings` (the 6 axes,
+#: the 8 diagonals and the 12 face diagonals of a cube)
+_HULL_DIRS = np.array([v for v in np.ndindex(3, 3, 3) if v != (1, 1, 1)], dtype=float) - 1.0
+_HULL_ALL = 40  # up to this many active balls every triple is a candidate
+
+
+def _hull_crossings(b: _Builder, points):
+    """Crossings of the far sphere found without a traced edge, for :func:`_far_pass`: the empty
+    spheres of radius t_far tangent to three balls (an edge's end at infinity, on the hull of the
+    balls). Candidates: every triple of active balls when there are at most ``_HULL_ALL`` (so
+    none is missed), else the triples of the balls extreme along 26 directions (a hull facet's
+    balls are extreme near its normal). Returns (triples (k, 3) sorted, points (k, 3), inward
+    parameter directions (k,), sorted crossing keys (k,)), or None when no candidate is empty."""
+    n = b.n
+    ids = np.nonzero(b.hidden_by < 0)[0]
+    if len(ids) < 3:
+        return None
+    if len(ids) > _HULL_ALL:
+        u = _HULL_DIRS / np.linalg.norm(_HULL_DIRS, axis=1, keepdims=True)
+        ext = np.argmax(b.c[ids] @ u.T + b.r[ids, None], axis=0)
+        ids = np.unique(ids[ext])
+        if len(ids) < 3:
+            return None
+    i, j, k = _combinations3(len(ids))
+    tri = np.sort(np.column_stack([ids[i], ids[j], ids[k]]), axis=1)
+    P, ok, dr, _ = points(tri)
+    idx = np.nonzero(ok)[0]
+    if not len(idx):
+        return None
+    keys = _triple_key(tri[idx // 2], n) * 2 + idx % 2
+    keys, first = np.unique(keys, return_index=True)
+    idx = idx[first]
+    return tri[idx // 2], P[idx], dr[idx], keys
 
 
 def _merge_degenerate(table: _VertexTable, n: int, rref: float):
