@@ -15,6 +15,11 @@ A x the median radius per ball, every third set also translated by about one rad
 fails when vertices, edges, closed edges, faces or hidden balls differ.
 
     python benchmarks/stress_voronoi.py --sets 25 --seed 7 --update 0,0.01,0.05
+
+``--insert``: ``Diagram.insert`` of the last m balls (1 <= m <= n/3, random order) into the
+diagram of the others, against ``build`` of all (the same comparison).
+
+    python benchmarks/stress_voronoi.py --sets 10 --seed 71 --insert
 """
 
 from __future__ import annotations
@@ -195,6 +200,18 @@ def update_differs(c, r, rng, amps, translate) -> int:
     return bad
 
 
+def insert_differs(c, r, rng) -> bool:
+    """``build`` of the first balls then ``insert`` of the last m (1 <= m <= n/3, after a random
+    permutation) differs from ``build`` of all."""
+    n = len(r)
+    m = max(1, int(rng.integers(1, max(2, n // 3))))
+    perm = rng.permutation(n)
+    c, r = c[perm], r[perm]
+    di = voronoi.build(c[:-m], r[:-m]).insert(c[-m:], r[-m:])
+    db = voronoi.build(c, r)
+    return not all(np.array_equal(getattr(di, k), getattr(db, k)) for k in _SAME)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sets", type=int, default=50, help="sets per regime")
@@ -202,6 +219,7 @@ def main() -> int:
     ap.add_argument("--regimes", nargs="*", default=REGIMES)
     ap.add_argument("--size", default="", help="LO,HI: ball counts drawn in [LO, HI) (default 6,32; update 8,60)")
     ap.add_argument("--update", default="", help="compare update with build for these move amplitudes")
+    ap.add_argument("--insert", action="store_true", help="compare insert (of a random third or less) with build")
     ap.add_argument("--oracle-tol", type=float, default=1e-9,
                     help="the oracle's emptiness tolerance (relative to the extent); near a degeneracy the "
                          "default also accepts spheres a ball enters by up to it (both splits of a nearly "
@@ -216,6 +234,14 @@ def main() -> int:
             bad = sum(update_differs(*make(reg, rng, int(rng.integers(*(size or (8, 60))))), rng, amps, k % 3 == 0)
                       for k in range(a.sets))
             print(f"{reg:14s} {a.sets:5d} {a.sets * len(amps):6d} {bad:16d}", flush=True)
+        return 0
+    if a.insert:
+        print(f"{'regime':14s} {'sets':>5s} {'insert != build':>16s}")
+        for reg in a.regimes:
+            rng = np.random.default_rng([a.seed, REGIMES.index(reg)])
+            bad = sum(insert_differs(*make(reg, rng, int(rng.integers(*(size or (8, 60))))), rng)
+                      for _ in range(a.sets))
+            print(f"{reg:14s} {a.sets:5d} {bad:16d}", flush=True)
         return 0
     print(f"{'regime':14s} {'sets':>5s} {'failed':>7s} {'lost-pair sets':>15s}  reasons")
     for reg in a.regimes:

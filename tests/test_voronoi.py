@@ -1263,3 +1263,17 @@ def test_seeds_that_reach_no_infinity_still_start_the_walk_at_infinity():
     du, db = d.update(c2), voronoi.build(c2, r)
     assert np.array_equal(du.vertex_balls, db.vertex_balls) and np.array_equal(du.faces, db.faces)
     assert np.array_equal(du.edge_balls, db.edge_balls)
+
+
+def test_insert_that_keeps_no_edge_keeps_the_edges_it_traces():
+    """Inserting 11 balls into the diagram of 29 (two sizes, 0.3 and 3) leaves one old vertex
+    and no old edge, and cuts two closed ellipses into edges between two new vertices. The step
+    that drops the old edges of re-traced triples took the first batch of traced edges for the
+    kept ones, and dropped those two new edges: four vertices ended 3 edges, unlike build."""
+    c, r = read_balls(Path(__file__).parent / "data" / "insert_cuts_closed_ellipses_40.xyzr")
+    d = voronoi.build(c[:29], r[:29]).insert(c[29:], r[29:])
+    b = voronoi.build(c, r)
+    for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces", "hidden_by"):
+        assert np.array_equal(getattr(d, k), getattr(b, k)), k
+    ends = np.bincount(d.edge_vertices[d.edge_vertices >= 0], minlength=len(d.vertex_radii))
+    assert (ends == 4).all()

@@ -1173,6 +1173,7 @@ def _trace_all(
     open_free = []
     rounds = 0
     prior_ids = None
+    kept_first = False
     if prior is not None:
         pq, pp, pt, pqueued = prior[:4]
         if len(prior) > 4:
@@ -1195,6 +1196,7 @@ def _trace_all(
             hint_p[trow, tslot] = h_p
             hint_t[trow, tslot] = h_t
         if kept_edges is not None and len(kept_edges):
+            kept_first = True  # edge_rec[0] holds them (the drop of re-traced triples below)
             ke = kept_edges.copy()
             ke[:, 3] = prior_ids[ke[:, 3]]
             ke[:, 4] = np.where(ke[:, 4] >= 0, prior_ids[np.maximum(ke[:, 4], 0)], -1)
@@ -1316,8 +1318,11 @@ def _trace_all(
             raise _Runaway()
     if b.failed_closed:
         _close_collinear(b, table, edge_rec)
-    if len(touched) and edge_rec:
-        # old edges of re-traced triples are replaced by the traced ones
+    if len(touched) and kept_first:
+        # old edges of re-traced triples are replaced by the traced ones. Only the kept edges:
+        # with none kept (new balls that enter all but one old vertex) edge_rec[0] is the first
+        # traced batch, and its edges of such triples were dropped (an insertion that cut two
+        # closed ellipses lost the new edges on them: vertices ending 3 edges, unlike build)
         ke = edge_rec[0]
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
