@@ -63,7 +63,8 @@ def cases(quick):
     # not the thesis's set-up: the rmin at which the bunny's largest-first packing reaches 0.85
     # (``--only mesh-fine``, not in ``--quick``; see benchmarks/README.md and packing_voids.py)
     for rm in () if quick else (0.6, 0.45):
-        yield ("mesh-fine", f"bunny diag 100, rmin {rm:g} rmax 50", ("mesh", "bunny"), dict(rmin=rm, rmax=50.0), None, "-")
+        yield ("mesh-fine", f"bunny diag 100, rmin {rm:g} rmax 50", ("mesh", "bunny"),
+               dict(rmin=rm, rmax=50.0), None, "-")
 
 
 def _run(spec, kw, q):

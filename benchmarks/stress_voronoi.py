@@ -219,7 +219,8 @@ def main() -> int:
     ap.add_argument("--regimes", nargs="*", default=REGIMES)
     ap.add_argument("--size", default="", help="LO,HI: ball counts drawn in [LO, HI) (default 6,32; update 8,60)")
     ap.add_argument("--update", default="", help="compare update with build for these move amplitudes")
-    ap.add_argument("--insert", action="store_true", help="compare insert (of a random third or less) with build")
+    ap.add_argument("--insert", action="store_true",
+                    help="compare insert (of a random third or less) with build")
     ap.add_argument("--oracle-tol", type=float, default=1e-9,
                     help="the oracle's emptiness tolerance (relative to the extent); near a degeneracy the "
                          "default also accepts spheres a ball enters by up to it (both splits of a nearly "

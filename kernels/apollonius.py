@@ -1724,7 +1724,8 @@ def slide_face(
                         # within rc + tcap of the plane and not behind p0 by more: exact filters
                         # before the trisector is built (seed_edges -35% on 3dlb); the margin
                         # covers the round-off of the dot products (|C - A| may be ~ra >> rc)
-                        reach = (rc + tcap) * (one + wp.float64(1.0e-9)) + wp.float64(1.0e-12) * (dCA + ra + wp.abs(t0))
+                        reach = (rc + tcap) * (one + wp.float64(1.0e-9))
+                        reach = reach + wp.float64(1.0e-12) * (dCA + ra + wp.abs(t0))
                         if wp.abs(wp.dot(C - A, v)) > reach or wp.dot(C - p0, w) < -reach:
                             continue
                         c = g.cell_balls[q]
@@ -2524,14 +2525,16 @@ def vertices_entered(
         return
     lo = P - wp.vec3d(R, R, R) - g.lower
     hi = P + wp.vec3d(R, R, R) - g.lower
+    # no ball of a cell can enter where P lies outside the box of its balls and at least max(t, 0)
+    # from it (|c_x - P| - r_x >= that distance; an empty cell's box is empty)
+    tp = wp.max(t, wp.float64(0.0))
+    t2 = tp * tp * wp.float64(1.0 + 1.0e-12)
     for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
         for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
             for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
-                # no ball of the cell can enter: P is at least max(t, 0) from the box of its balls
-                # and outside it (|c_x - P| - r_x >= that distance; an empty cell's box is empty)
                 dbox = box_dist2(g.cell_lo[cell], g.cell_hi[cell], P)
-                if dbox > wp.float64(0.0) and dbox >= wp.max(t, wp.float64(0.0)) * wp.max(t, wp.float64(0.0)) * wp.float64(1.0 + 1.0e-12):
+                if dbox > wp.float64(0.0) and dbox >= t2:
                     continue
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                     se = g.cell_spheres[q]

@@ -349,8 +349,8 @@ def test_fast_polydisperse_spray_ends_every_step_without_overlap(max_outer):
     """A 1:10 spray at 2 m/s (several radii per step): the diagram of the end positions misses
     contacts made on the way, the rounds did not converge, and the balls put back at their start
     were checked against known pairs only: 141 of 175 balls reverted and pairs overlapping by 7.7
-    r_min. Now the resolution runs again with swept hash-grid candidates (no revert left with the
-    default rounds), and with one round only (forcing reverts) every return is certified again.
+    r_min. Now the resolution runs again with the swept pairs of the overlapping balls (no revert
+    left with the default rounds), and with one round only (forcing reverts) every return is certified again.
     Brute force over all pairs after every step: overlap <= 1e-6 r_min."""
     model, state = _spray()
     solver = GranularSolver(model, GranularParams(max_outer=max_outer))

@@ -1275,5 +1275,24 @@ def test_insert_that_keeps_no_edge_keeps_the_edges_it_traces():
     b = voronoi.build(c, r)
     for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces", "hidden_by"):
         assert np.array_equal(getattr(d, k), getattr(b, k)), k
-    ends = np.bincount(d.edge_vertices[d.edge_vertices >= 0], minlength=len(d.vertex_radii))
-    assert (ends == 4).all()
+    assert _four_edge_ends(d)
+
+
+def test_insert_into_two_radius_lattices_equals_build():
+    """3 x 3 x 3 lattices of radii 0.5 / 1.0 moved by 1e-6 (nearly collinear triples of different
+    radii, joined after the tracing by _close_collinear): an insertion dropped the old edges of
+    re-traced triples after those joins had merged every batch of edges into one, so it dropped
+    new edges too (6 of 10 and 10 of 15 such insertions differed from build in two sweeps)."""
+    bad = 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        g = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        c, r = g + rng.normal(scale=1e-6, size=g.shape), rng.choice([0.5, 1.0], len(g))
+        perm = rng.permutation(len(r))
+        c, r = c[perm], r[perm]
+        m = int(rng.integers(1, 9))
+        d = voronoi.build(c[:-m], r[:-m]).insert(c[-m:], r[-m:])
+        b = voronoi.build(c, r)
+        bad += not all(np.array_equal(getattr(d, k), getattr(b, k))
+                       for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"))
+    assert bad == 0

@@ -1173,7 +1173,6 @@ def _trace_all(
     open_free = []
     rounds = 0
     prior_ids = None
-    kept_first = False
     if prior is not None:
         pq, pp, pt, pqueued = prior[:4]
         if len(prior) > 4:
@@ -1195,9 +1194,9 @@ def _trace_all(
             tslot = np.argmax(table.quads[trow] == ball[:, None], axis=1)
             hint_p[trow, tslot] = h_p
             hint_t[trow, tslot] = h_t
-        if kept_edges is not None and len(kept_edges):
-            kept_first = True  # edge_rec[0] holds them (the drop of re-traced triples below)
-            ke = kept_edges.copy()
+        if kept_edges is not None:
+            # edge_rec[0] holds the kept edges, even none (the drop of re-traced triples below)
+            ke = np.asarray(kept_edges, dtype=np.int64).reshape(-1, 6).copy()
             ke[:, 3] = prior_ids[ke[:, 3]]
             ke[:, 4] = np.where(ke[:, 4] >= 0, prior_ids[np.maximum(ke[:, 4], 0)], -1)
             edge_rec.append(ke)
@@ -1316,16 +1315,17 @@ def _trace_all(
     if not b.filter_hits and first < len(table.t):
         if b.entered(table.p[first:], table.t[first:], 1.0e-7).any():
             raise _Runaway()
-    if b.failed_closed:
-        _close_collinear(b, table, edge_rec)
-    if len(touched) and kept_first:
-        # old edges of re-traced triples are replaced by the traced ones. Only the kept edges:
-        # with none kept (new balls that enter all but one old vertex) edge_rec[0] is the first
-        # traced batch, and its edges of such triples were dropped (an insertion that cut two
-        # closed ellipses lost the new edges on them: vertices ending 3 edges, unlike build)
+    if len(touched):
+        # old edges of re-traced triples are replaced by the traced ones (before the collinear
+        # joins, which read the edges and merge the batches): edge_rec[0] is the kept
+        # edges (insertion passes them; when there were none and nothing held its place, the first
+        # traced batch was taken for them and an insertion that cut two closed ellipses lost the
+        # new edges on them: vertices ending 3 edges, unlike build)
         ke = edge_rec[0]
         drop = np.isin(_triple_key(ke[:, :3], n), touched)
         edge_rec[0] = ke[~drop]
+    if b.failed_closed:
+        _close_collinear(b, table, edge_rec)
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort,
                      hulls=hulls.groups())
 
@@ -1369,7 +1369,7 @@ def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
     def edge_rows(key):
         return e_order[np.searchsorted(e_sorted, key, "left"):np.searchsorted(e_sorted, key, "right")]
 
-    joined = []
+    cands, mid_p, mid_t = [], [], []  # candidate joins (tri, key, v, w) and their middle spheres
     keys, starts, counts = np.unique(fkeys, return_index=True, return_counts=True)
     for key, f0, fc in zip(keys, starts, counts, strict=True):
         tri = F[f0, :3]
@@ -1414,9 +1414,14 @@ def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
             pm = ct[0] + 0.5 * (axial[iv] + axial[jw]) * u + 0.5 * (rho[iv] + rho[jw]) * (
                 np.cos(tm_) * e1 + np.sin(tm_) * e2)
             tm = float(np.min(np.linalg.norm(ct - pm, axis=1) - rt))
-            if b.entered(pm[None], np.array([tm]), 1.0e-7)[0]:
-                continue
-            joined.append((tri, key, v, w))
+            cands.append((tri, key, v, w))
+            mid_p.append(pm)
+            mid_t.append(tm)
+    if not cands:
+        return
+    # the middle spheres' emptiness in one launch
+    empty = ~b.entered(np.array(mid_p), np.array(mid_t), 1.0e-7)
+    joined = [x for x, ok in zip(cands, empty, strict=True) if ok]
     if not joined:
         return
     out = [er]
@@ -1621,10 +1626,10 @@ def _hull_crossings(b: _Builder, points):
     idx = np.nonzero(ok)[0]
     if not len(idx):
         return None
-    keys = _triple_key(tri[idx // 2], n) * 2 + idx % 2
-    keys, first = np.unique(keys, return_index=True)
-    idx = idx[first]
-    return tri[idx // 2], P[idx], dr[idx], keys
+    keys = _triple_key(tri[idx // 2], n) * 2 + idx % 2  # distinct (distinct triples)
+    o = np.argsort(keys)
+    idx = idx[o]
+    return tri[idx // 2], P[idx], dr[idx], keys[o]
 
 
 def _merge_degenerate(table: _VertexTable, n: int, rref: float):
