@@ -593,16 +593,74 @@ def piece_hull(
 
 
 @wp.func
-def cover_radius(g: BallGrid, X: wp.vec3d) -> wp.float64:
-    """Distance from X to the farthest corner of the grid's box (all centres lie in it)."""
-    lo = g.lower
-    hi = g.lower + wp.vec3d(wp.float64(g.nx) * g.h, wp.float64(g.ny) * g.h, wp.float64(g.nz) * g.h)
-    f = wp.vec3d(
-        wp.max(wp.abs(X[0] - lo[0]), wp.abs(X[0] - hi[0])),
-        wp.max(wp.abs(X[1] - lo[1]), wp.abs(X[1] - hi[1])),
-        wp.max(wp.abs(X[2] - lo[2]), wp.abs(X[2] - hi[2])),
-    )
-    return wp.length(f)
+def cell_box_lo(g: BallGrid, ii: int, jj: int, kk: int) -> wp.vec3d:
+    """Lower corner of a box holding every centre of cell (ii, jj, kk): the cell itself, extended on
+    the grid's boundary to the cell's ball box (the grid may leave stray balls outside its box,
+    :func:`vdswarp.voronoi._dense_box`; they sit in the boundary cells)."""
+    x = g.lower[0] + wp.float64(ii) * g.h
+    y = g.lower[1] + wp.float64(jj) * g.h
+    z = g.lower[2] + wp.float64(kk) * g.h
+    if ii == 0 or jj == 0 or kk == 0:
+        b = g.cell_lo[(kk * g.ny + jj) * g.nx + ii]  # +inf for an empty cell
+        if ii == 0:
+            x = wp.min(x, b[0])
+        if jj == 0:
+            y = wp.min(y, b[1])
+        if kk == 0:
+            z = wp.min(z, b[2])
+    return wp.vec3d(x, y, z)
+
+
+@wp.func
+def cell_box_hi(g: BallGrid, ii: int, jj: int, kk: int) -> wp.vec3d:
+    """Upper corner of the box of :func:`cell_box_lo`."""
+    x = g.lower[0] + wp.float64(ii + 1) * g.h
+    y = g.lower[1] + wp.float64(jj + 1) * g.h
+    z = g.lower[2] + wp.float64(kk + 1) * g.h
+    if ii == g.nx - 1 or jj == g.ny - 1 or kk == g.nz - 1:
+        b = g.cell_hi[(kk * g.ny + jj) * g.nx + ii]  # -inf for an empty cell
+        if ii == g.nx - 1:
+            x = wp.max(x, b[0])
+        if jj == g.ny - 1:
+            y = wp.max(y, b[1])
+        if kk == g.nz - 1:
+            z = wp.max(z, b[2])
+    return wp.vec3d(x, y, z)
+
+
+@wp.func
+def range_box_lo(g: BallGrid, i0: int, j0: int, k0: int, bid: int) -> wp.vec3d:
+    """Lower corner of a box holding every centre of the cells from (i0, j0, k0) on within block
+    ``bid``: the cells' box, extended on the grid's boundary to the block's ball box."""
+    x = g.lower[0] + wp.float64(i0) * g.h
+    y = g.lower[1] + wp.float64(j0) * g.h
+    z = g.lower[2] + wp.float64(k0) * g.h
+    if i0 == 0 or j0 == 0 or k0 == 0:
+        b = g.block_lo[bid]
+        if i0 == 0:
+            x = wp.min(x, b[0])
+        if j0 == 0:
+            y = wp.min(y, b[1])
+        if k0 == 0:
+            z = wp.min(z, b[2])
+    return wp.vec3d(x, y, z)
+
+
+@wp.func
+def range_box_hi(g: BallGrid, i1: int, j1: int, k1: int, bid: int) -> wp.vec3d:
+    """Upper corner of the box of :func:`range_box_lo` (cells up to (i1, j1, k1))."""
+    x = g.lower[0] + wp.float64(i1 + 1) * g.h
+    y = g.lower[1] + wp.float64(j1 + 1) * g.h
+    z = g.lower[2] + wp.float64(k1 + 1) * g.h
+    if i1 == g.nx - 1 or j1 == g.ny - 1 or k1 == g.nz - 1:
+        b = g.block_hi[bid]
+        if i1 == g.nx - 1:
+            x = wp.max(x, b[0])
+        if j1 == g.ny - 1:
+            y = wp.max(y, b[1])
+        if k1 == g.nz - 1:
+            z = wp.max(z, b[2])
+    return wp.vec3d(x, y, z)
 
 
 @wp.struct
@@ -1344,15 +1402,15 @@ def trace_edge(
               cj1 = wp.min(j1, jb * 4 + 3)
               ck0 = wp.max(k0, kb * 4)
               ck1 = wp.min(k1, kb * 4 + 3)
-              blo = g.lower + wp.vec3d(wp.float64(ci0) * g.h, wp.float64(cj0) * g.h, wp.float64(ck0) * g.h)
-              bhi = g.lower + wp.vec3d(wp.float64(ci1 + 1) * g.h, wp.float64(cj1 + 1) * g.h, wp.float64(ck1 + 1) * g.h)
+              bid = (kb * ((g.ny + 3) / 4) + jb) * ((g.nx + 3) / 4) + ib
+              blo = range_box_lo(g, ci0, cj0, ck0, bid)
+              bhi = range_box_hi(g, ci1, cj1, ck1, bid)
               if not wedge:  # (nested: Warp would evaluate cell_near in "not wedge and ...")
                   if not cell_near(blo, bhi, SU, rmax):
                       continue  # every piece ball lies in SU: no bit 1 here, and no tail
               bb = region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
                                M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
               if bb != 0 and use_bb:
-                  bid = (kb * ((g.ny + 3) / 4) + jb) * ((g.nx + 3) / 4) + ib
                   bb = refine_bits(bb, blo, bhi, g.block_lo[bid], g.block_hi[bid], A, B, C, RAb2, RBb2, RCb2,
                                    S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
                                    rmax, ra, MT, far_hull)
@@ -1361,8 +1419,8 @@ def trace_edge(
               for kk in range(ck0, ck1 + 1):
                 for jj in range(cj0, cj1 + 1):
                   for ii in range(ci0, ci1 + 1):
-                    clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
-                    chi = clo + wp.vec3d(g.h, g.h, g.h)
+                    clo = cell_box_lo(g, ii, jj, kk)
+                    chi = cell_box_hi(g, ii, jj, kk)
                     if not wedge:
                         if not cell_near(clo, chi, SU, rmax):
                             continue
@@ -1936,8 +1994,7 @@ def hull_clear(
     for kk in range(k0, k1 + 1):
         for jj in range(j0, j1 + 1):
             for ii in range(i0, i1 + 1):
-                clo = g.lower + wp.vec3d(wp.float64(ii) * g.h, wp.float64(jj) * g.h, wp.float64(kk) * g.h)
-                if not corner_cell(M, Dl, clo, clo + wp.vec3d(g.h, g.h, g.h), rmax):
+                if not corner_cell(M, Dl, cell_box_lo(g, ii, jj, kk), cell_box_hi(g, ii, jj, kk), rmax):
                     continue
                 cell = (kk * g.ny + jj) * g.nx + ii
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
@@ -2616,19 +2673,19 @@ def far_slack(
     nby = (g.ny + 3) / 4
     nbz = (g.nz + 3) / 4
     reach = T + rmax
-    four_h = wp.float64(4.0) * g.h
     for kb in range(nbz):
         for jb in range(nby):
             for ib in range(nbx):
-                blo = g.lower + four_h * wp.vec3d(wp.float64(ib), wp.float64(jb), wp.float64(kb))
-                bhi = blo + wp.vec3d(four_h, four_h, four_h)
+                bid = (kb * nby + jb) * nbx + ib
+                blo = range_box_lo(g, ib * 4, jb * 4, kb * 4, bid)
+                bhi = range_box_hi(g, wp.min(ib * 4 + 3, g.nx - 1), wp.min(jb * 4 + 3, g.ny - 1),
+                                   wp.min(kb * 4 + 3, g.nz - 1), bid)
                 if box_dist2(blo, bhi, P) >= reach * reach:
                     continue
                 for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
                     for jj in range(jb * 4, wp.min(jb * 4 + 4, g.ny)):
                         for ii in range(ib * 4, wp.min(ib * 4 + 4, g.nx)):
-                            clo = g.lower + g.h * wp.vec3d(wp.float64(ii), wp.float64(jj), wp.float64(kk))
-                            if box_dist2(clo, clo + wp.vec3d(g.h, g.h, g.h), P) >= reach * reach:
+                            if box_dist2(cell_box_lo(g, ii, jj, kk), cell_box_hi(g, ii, jj, kk), P) >= reach * reach:
                                 continue
                             cell = (kk * g.ny + jj) * g.nx + ii
                             for q in range(g.cell_start[cell], g.cell_start[cell + 1]):

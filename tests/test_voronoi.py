@@ -325,6 +325,39 @@ def test_one_ball_far_away():
     assert _four_edge_ends(voronoi.build(c, r))
 
 
+def _stray_set(rng, n, k):
+    """n random overlapping balls and k stray ones 1e2..1e6 away (along one axis or not)."""
+    c, r = random_set(rng, n, "overlapping")
+    u = rng.normal(size=(k, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    far = u * 10.0 ** rng.uniform(2, 6, (k, 1))
+    if rng.uniform() < 0.5:
+        far[:, 1:] = rng.uniform(0, 5, (k, 2))
+    return np.vstack([c, c.mean(axis=0) + far]), np.append(r, rng.uniform(0.5, 1.5, k))
+
+
+def test_stray_balls_far_away_match_brute_force():
+    """The grid spans the dense part and puts stray balls in its boundary cells (a 3,000-ball
+    build with one more ball 1e6 away took 7.1 s instead of 0.7: every ball shared a few cells)."""
+    rng = np.random.default_rng(17)
+    for _ in range(12):
+        c, r = _stray_set(rng, int(rng.integers(16, 34)), int(rng.integers(1, 3)))
+        assert_same_vertices(voronoi.build(c, r), c, r)
+
+
+def test_grid_of_the_dense_part_gives_the_diagram_of_the_whole_box(monkeypatch):
+    rng = np.random.default_rng(23)
+    for n in (300, 1200):
+        c, r = _stray_set(rng, n, 3)
+        lo, hi = voronoi._dense_box(c)
+        assert (hi - lo).max() < 1e2 < np.ptp(c, axis=0).max()  # the stray balls are left out
+        trimmed = voronoi.build(c, r)
+        with monkeypatch.context() as m:
+            m.setattr(voronoi, "_dense_box", lambda x: (x.min(axis=0), x.max(axis=0)))
+            whole = voronoi.build(c, r)
+        assert_same_diagram(trimmed, whole)
+
+
 @pytest.mark.parametrize("n_a, n_b, seed, offset", [(30, 20, 0, 1e4), (20, 14, 1, 1e4), (20, 14, 1, 3e4),
                                                    (20, 14, 3, 3e4)])
 def test_two_far_clusters(n_a, n_b, seed, offset):

@@ -119,10 +119,30 @@ class _Grid:
     spacing: float  # mean distance between centres (cube root of volume per ball)
 
 
-def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
-    n = len(centers)
+def _dense_box(centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box the grid covers: the centres' bounding box, except along an axis where all but the
+    k = max(4, n // 256) most extreme centres on either side span less than a quarter of it (a
+    few stray balls far away); there it spans those. The grid's cells then stay about one ball
+    spacing wide, and the stray balls go to its boundary cells, whose boxes the kernels extend
+    to the balls they hold (``cell_box_lo`` / ``cell_box_hi``)."""
     lo = centers.min(axis=0)
     hi = centers.max(axis=0)
+    n = len(centers)
+    if n < 16:
+        return lo, hi
+    k = max(4, n // 256)
+    for ax in range(3):
+        x = np.partition(centers[:, ax], [k, n - 1 - k])
+        lo_t, hi_t = x[k], x[n - 1 - k]
+        if 4.0 * (hi_t - lo_t) < hi[ax] - lo[ax]:
+            lo[ax], hi[ax] = lo_t, hi_t
+    return lo, hi
+
+
+def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
+    n = len(centers)
+    ext_all = centers.max(axis=0) - centers.min(axis=0)
+    lo, hi = _dense_box(centers)
     ext = np.maximum(hi - lo, 1e-9 * (1.0 + np.abs(hi).max()))
     vol = float(np.prod(ext))
     h = (vol * 8.0 / max(n, 1)) ** (1.0 / 3.0)
@@ -149,7 +169,7 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     g.cell_spheres = a_spheres
     boxes = _ball_boxes(centers, radii, cell, order, counts, dims)
     g.cell_lo, g.cell_hi, g.block_lo, g.block_hi = (wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
-    r_all = float(np.linalg.norm(ext)) + 2.0 * float(radii.max())
+    r_all = float(np.linalg.norm(np.maximum(ext_all, ext))) + 2.0 * float(radii.max())
     arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi)
     return _Grid(g, arrays, float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
