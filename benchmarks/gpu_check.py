@@ -6,7 +6,7 @@ The same kernels build the diagram on ``cuda:0`` and on the CPU; the topology mu
 ``update`` after a small motion must equal a CPU ``build`` of the moved set. Prints one line per
 case and exits 1 on any difference.
 
-    python3 benchmarks/gpu_check.py                 # random 2k and 10k, a jittered lattice, GFP
+    python3 benchmarks/gpu_check.py    # random 2k and 10k, a jittered lattice, 3k + 2 stray balls, GFP
 """
 
 from __future__ import annotations
@@ -33,6 +33,9 @@ def cases():
     rng = np.random.default_rng(0)
     g = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
     yield "6^3 lattice 1e-4", 2.0 * g + rng.normal(scale=1e-4, size=g.shape), np.full(len(g), 0.7)
+    # stray balls: the grid spans the dense part, the two far balls sit in its boundary cells
+    c, r = random_balls(3000, seed=5)
+    yield "3k + 2 stray", np.vstack([c, [[1.0e4, 5.0, 5.0], [-3.0e5, 2.0e5, 1.0]]]), np.append(r, [1.0, 0.8])
     gfp = ROOT.parent / "shared" / "data" / "balls" / "voronota_1ema_gfp.xyzr"
     if gfp.exists():
         yield "GFP", *read_balls(gfp)
