@@ -593,74 +593,51 @@ def piece_hull(
 
 
 @wp.func
-def cell_box_lo(g: BallGrid, ii: int, jj: int, kk: int) -> wp.vec3d:
-    """Lower corner of a box holding every centre of cell (ii, jj, kk): the cell itself, extended on
-    the grid's boundary to the cell's ball box (the grid may leave stray balls outside its box,
-    :func:`vdswarp.voronoi._dense_box`; they sit in the boundary cells)."""
-    x = g.lower[0] + wp.float64(ii) * g.h
-    y = g.lower[1] + wp.float64(jj) * g.h
-    z = g.lower[2] + wp.float64(kk) * g.h
-    if ii == 0 or jj == 0 or kk == 0:
-        b = g.cell_lo[(kk * g.ny + jj) * g.nx + ii]  # +inf for an empty cell
-        if ii == 0:
+def grid_box_lo(g: BallGrid, i: int, j: int, k: int, ball_lo: wp.array(dtype=wp.vec3d), idx: int) -> wp.vec3d:
+    """Lower corner of a box holding every centre of the cells from (i, j, k) on: theirs, extended
+    on the grid's boundary to ``ball_lo[idx]``, the lower corner of their balls' box (the grid may
+    leave stray balls outside its box, :func:`vdswarp.voronoi._dense_box`; they sit in the boundary
+    cells). +inf there (no balls) leaves the cells' corner."""
+    x = g.lower[0] + wp.float64(i) * g.h
+    y = g.lower[1] + wp.float64(j) * g.h
+    z = g.lower[2] + wp.float64(k) * g.h
+    if i == 0 or j == 0 or k == 0:
+        b = ball_lo[idx]
+        if i == 0:
             x = wp.min(x, b[0])
-        if jj == 0:
+        if j == 0:
             y = wp.min(y, b[1])
-        if kk == 0:
+        if k == 0:
             z = wp.min(z, b[2])
     return wp.vec3d(x, y, z)
+
+
+@wp.func
+def grid_box_hi(g: BallGrid, i: int, j: int, k: int, ball_hi: wp.array(dtype=wp.vec3d), idx: int) -> wp.vec3d:
+    """Upper corner of the box of :func:`grid_box_lo` for the cells up to (i, j, k)."""
+    x = g.lower[0] + wp.float64(i + 1) * g.h
+    y = g.lower[1] + wp.float64(j + 1) * g.h
+    z = g.lower[2] + wp.float64(k + 1) * g.h
+    if i == g.nx - 1 or j == g.ny - 1 or k == g.nz - 1:
+        b = ball_hi[idx]
+        if i == g.nx - 1:
+            x = wp.max(x, b[0])
+        if j == g.ny - 1:
+            y = wp.max(y, b[1])
+        if k == g.nz - 1:
+            z = wp.max(z, b[2])
+    return wp.vec3d(x, y, z)
+
+
+@wp.func
+def cell_box_lo(g: BallGrid, ii: int, jj: int, kk: int) -> wp.vec3d:
+    """Lower corner of a box holding every centre of cell (ii, jj, kk) (:func:`grid_box_lo`)."""
+    return grid_box_lo(g, ii, jj, kk, g.cell_lo, (kk * g.ny + jj) * g.nx + ii)
 
 
 @wp.func
 def cell_box_hi(g: BallGrid, ii: int, jj: int, kk: int) -> wp.vec3d:
-    """Upper corner of the box of :func:`cell_box_lo`."""
-    x = g.lower[0] + wp.float64(ii + 1) * g.h
-    y = g.lower[1] + wp.float64(jj + 1) * g.h
-    z = g.lower[2] + wp.float64(kk + 1) * g.h
-    if ii == g.nx - 1 or jj == g.ny - 1 or kk == g.nz - 1:
-        b = g.cell_hi[(kk * g.ny + jj) * g.nx + ii]  # -inf for an empty cell
-        if ii == g.nx - 1:
-            x = wp.max(x, b[0])
-        if jj == g.ny - 1:
-            y = wp.max(y, b[1])
-        if kk == g.nz - 1:
-            z = wp.max(z, b[2])
-    return wp.vec3d(x, y, z)
-
-
-@wp.func
-def range_box_lo(g: BallGrid, i0: int, j0: int, k0: int, bid: int) -> wp.vec3d:
-    """Lower corner of a box holding every centre of the cells from (i0, j0, k0) on within block
-    ``bid``: the cells' box, extended on the grid's boundary to the block's ball box."""
-    x = g.lower[0] + wp.float64(i0) * g.h
-    y = g.lower[1] + wp.float64(j0) * g.h
-    z = g.lower[2] + wp.float64(k0) * g.h
-    if i0 == 0 or j0 == 0 or k0 == 0:
-        b = g.block_lo[bid]
-        if i0 == 0:
-            x = wp.min(x, b[0])
-        if j0 == 0:
-            y = wp.min(y, b[1])
-        if k0 == 0:
-            z = wp.min(z, b[2])
-    return wp.vec3d(x, y, z)
-
-
-@wp.func
-def range_box_hi(g: BallGrid, i1: int, j1: int, k1: int, bid: int) -> wp.vec3d:
-    """Upper corner of the box of :func:`range_box_lo` (cells up to (i1, j1, k1))."""
-    x = g.lower[0] + wp.float64(i1 + 1) * g.h
-    y = g.lower[1] + wp.float64(j1 + 1) * g.h
-    z = g.lower[2] + wp.float64(k1 + 1) * g.h
-    if i1 == g.nx - 1 or j1 == g.ny - 1 or k1 == g.nz - 1:
-        b = g.block_hi[bid]
-        if i1 == g.nx - 1:
-            x = wp.max(x, b[0])
-        if j1 == g.ny - 1:
-            y = wp.max(y, b[1])
-        if k1 == g.nz - 1:
-            z = wp.max(z, b[2])
-    return wp.vec3d(x, y, z)
+    return grid_box_hi(g, ii, jj, kk, g.cell_hi, (kk * g.ny + jj) * g.nx + ii)
 
 
 @wp.struct
@@ -1403,8 +1380,8 @@ def trace_edge(
               ck0 = wp.max(k0, kb * 4)
               ck1 = wp.min(k1, kb * 4 + 3)
               bid = (kb * ((g.ny + 3) / 4) + jb) * ((g.nx + 3) / 4) + ib
-              blo = range_box_lo(g, ci0, cj0, ck0, bid)
-              bhi = range_box_hi(g, ci1, cj1, ck1, bid)
+              blo = grid_box_lo(g, ci0, cj0, ck0, g.block_lo, bid)
+              bhi = grid_box_hi(g, ci1, cj1, ck1, g.block_hi, bid)
               if not wedge:  # (nested: Warp would evaluate cell_near in "not wedge and ...")
                   if not cell_near(blo, bhi, SU, rmax):
                       continue  # every piece ball lies in SU: no bit 1 here, and no tail
@@ -2677,9 +2654,9 @@ def far_slack(
         for jb in range(nby):
             for ib in range(nbx):
                 bid = (kb * nby + jb) * nbx + ib
-                blo = range_box_lo(g, ib * 4, jb * 4, kb * 4, bid)
-                bhi = range_box_hi(g, wp.min(ib * 4 + 3, g.nx - 1), wp.min(jb * 4 + 3, g.ny - 1),
-                                   wp.min(kb * 4 + 3, g.nz - 1), bid)
+                blo = grid_box_lo(g, ib * 4, jb * 4, kb * 4, g.block_lo, bid)
+                bhi = grid_box_hi(g, wp.min(ib * 4 + 3, g.nx - 1), wp.min(jb * 4 + 3, g.ny - 1),
+                                  wp.min(kb * 4 + 3, g.nz - 1), g.block_hi, bid)
                 if box_dist2(blo, bhi, P) >= reach * reach:
                     continue
                 for kk in range(kb * 4, wp.min(kb * 4 + 4, g.nz)):
