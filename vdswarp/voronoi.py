@@ -545,7 +545,10 @@ def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: 
     in ``sliced`` are per-item arrays (indexed by the thread id), given to each part as views."""
 
     def run(sl):
-        args = [a[sl.start:sl.stop] if k in sliced else a for k, a in enumerate(inputs)]
+        if sl.start == 0 and sl.stop == m:
+            args = inputs  # one part: no views (their making cost ~8% of a 400-ball build)
+        else:
+            args = [a[sl.start:sl.stop] if k in sliced else a for k, a in enumerate(inputs)]
         _launch(kernel, sl.stop - sl.start, args, device)
 
     if m:
