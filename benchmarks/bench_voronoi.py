@@ -111,8 +111,8 @@ def main() -> int:
                     help="also the slow degenerate sets: grids of 20x20 and 30x30 equal balls on a plane, "
                          "100 and 200 equal balls on one circle")
     ap.add_argument("--outlier", type=float, nargs="*", default=[],
-                    help="also each random size with one more ball this far away (the grid is uniform "
-                         "over the bounding box: a stray ball coarsens it)")
+                    help="also each random size with one more ball this far away (a stray ball: the "
+                         "grid spans the dense part and puts it in a boundary cell)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case:

@@ -342,6 +342,8 @@ def test_stray_balls_far_away_match_brute_force():
     rng = np.random.default_rng(17)
     for _ in range(12):
         c, r = _stray_set(rng, int(rng.integers(16, 34)), int(rng.integers(1, 3)))
+        lo, hi = voronoi._dense_box(c, c.min(axis=0), c.max(axis=0))
+        assert (hi - lo < np.ptp(c, axis=0)).any()  # the grid leaves the stray balls out
         assert_same_vertices(voronoi.build(c, r), c, r)
 
 
@@ -349,11 +351,11 @@ def test_grid_of_the_dense_part_gives_the_diagram_of_the_whole_box(monkeypatch):
     rng = np.random.default_rng(23)
     for n in (300, 1200):
         c, r = _stray_set(rng, n, 3)
-        lo, hi = voronoi._dense_box(c)
+        lo, hi = voronoi._dense_box(c, c.min(axis=0), c.max(axis=0))
         assert (hi - lo).max() < 1e2 < np.ptp(c, axis=0).max()  # the stray balls are left out
         trimmed = voronoi.build(c, r)
         with monkeypatch.context() as m:
-            m.setattr(voronoi, "_dense_box", lambda x: (x.min(axis=0), x.max(axis=0)))
+            m.setattr(voronoi, "_dense_box", lambda x, lo, hi: (lo, hi))
             whole = voronoi.build(c, r)
         assert_same_diagram(trimmed, whole)
 

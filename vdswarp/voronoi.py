@@ -120,14 +120,13 @@ class _Grid:
     spacing: float  # mean distance between centres (cube root of volume per ball)
 
 
-def _dense_box(centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The box the grid covers: the centres' bounding box, except along an axis where all but the
-    k = max(4, n // 256) most extreme centres on either side span less than a quarter of it (a
-    few stray balls far away); there it spans those. The grid's cells then stay about one ball
-    spacing wide, and the stray balls go to its boundary cells, whose boxes the kernels extend
-    to the balls they hold (``cell_box_lo`` / ``cell_box_hi``)."""
-    lo = centers.min(axis=0)
-    hi = centers.max(axis=0)
+def _dense_box(centers: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box the grid covers: the centres' bounding box [lo, hi], except along an axis where all
+    but the k = max(4, n // 256) most extreme centres on either side span less than a quarter of
+    it (a few stray balls far away); there it spans those. The grid's cells then stay about one
+    ball spacing wide, and the stray balls go to its boundary cells, whose boxes the kernels
+    extend to the balls they hold (``grid_box_lo`` / ``grid_box_hi``)."""
+    lo, hi = lo.copy(), hi.copy()
     n = len(centers)
     if n < 16:
         return lo, hi
@@ -142,8 +141,8 @@ def _dense_box(centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     n = len(centers)
-    ext_all = centers.max(axis=0) - centers.min(axis=0)
-    lo, hi = _dense_box(centers)
+    lo_all, hi_all = centers.min(axis=0), centers.max(axis=0)
+    lo, hi = _dense_box(centers, lo_all, hi_all)
     ext = np.maximum(hi - lo, 1e-9 * (1.0 + np.abs(hi).max()))
     vol = float(np.prod(ext))
     h = (vol * 8.0 / max(n, 1)) ** (1.0 / 3.0)
@@ -170,7 +169,8 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     g.cell_spheres = a_spheres
     boxes = _ball_boxes(centers, radii, cell, order, counts, dims)
     g.cell_lo, g.cell_hi, g.block_lo, g.block_hi = (wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
-    r_all = float(np.linalg.norm(np.maximum(ext_all, ext))) + 2.0 * float(radii.max())
+    # the extent of all balls, stray ones too (the far radius; ``ext`` where the grid spans all)
+    r_all = float(np.linalg.norm(np.maximum(hi_all - lo_all, ext))) + 2.0 * float(radii.max())
     arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi)
     return _Grid(g, arrays, float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
@@ -546,7 +546,7 @@ def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: 
 
     def run(sl):
         if sl.start == 0 and sl.stop == m:
-            args = inputs  # one part: no views (their making cost ~8% of a 400-ball build)
+            args = inputs  # one part: no views (under cProfile ~8% of a 400-ball build)
         else:
             args = [a[sl.start:sl.stop] if k in sliced else a for k, a in enumerate(inputs)]
         _launch(kernel, sl.stop - sl.start, args, device)
