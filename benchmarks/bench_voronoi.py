@@ -9,6 +9,7 @@ the ball sets in ../shared/data/balls, plus the cost of ``update`` after a small
     python benchmarks/bench_voronoi.py --sizes --no-files --update-sizes 10000 100000 --breakdown
     python benchmarks/bench_voronoi.py --sizes --no-files --no-update --degenerate
     python benchmarks/bench_voronoi.py --sizes 3000 --no-files --no-update --outlier 1000 10000
+    python benchmarks/bench_voronoi.py --sizes 10000 --no-files --no-update --clusters 1e3 1e5
 
 ``--breakdown``: for the update cases, the seconds spent in each Warp kernel during ``update``
 (wall time of its launches) and the rest (numpy and Python).
@@ -46,6 +47,11 @@ def one_case(spec: str, device: str, repeat: int, threads: int = 1, breakdown: b
         _, n_s, d_s = spec.split(":")
         c, r = random_balls(int(n_s), seed=0)
         c, r = np.vstack([c, [[float(d_s), 0.0, 0.0]]]), np.append(r, 1.0)
+    elif spec.startswith("clusters:"):  # two random N/2 sets, the second moved by D (1, 0.3, 0)
+        _, n_s, d_s = spec.split(":")
+        ca, ra = random_balls(int(n_s) // 2, seed=1)
+        cb, rb = random_balls(int(n_s) - int(n_s) // 2, seed=2)
+        c, r = np.vstack([ca, cb + float(d_s) * np.array([1.0, 0.3, 0.0])]), np.append(ra, rb)
     elif spec.startswith("grid:"):  # M x M equal balls on a flat square grid (z = 0)
         m = int(spec.split(":")[1])
         g = np.stack(np.meshgrid(np.arange(m), np.arange(m)), -1).reshape(-1, 2).astype(float)
@@ -113,6 +119,9 @@ def main() -> int:
     ap.add_argument("--outlier", type=float, nargs="*", default=[],
                     help="also each random size with one more ball this far away (a stray ball: the "
                          "grid spans the dense part and puts it in a boundary cell)")
+    ap.add_argument("--clusters", type=float, nargs="*", default=[],
+                    help="also each random size split into two clusters this far apart (the grid "
+                         "gives each gap between them one cell)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case:
@@ -124,6 +133,7 @@ def main() -> int:
     if not a.no_update:
         cases += [f"update:{n}" for n in a.update_sizes]
     cases += [f"outlier:{n}:{d:g}" for n in a.sizes for d in a.outlier]
+    cases += [f"clusters:{n}:{d:g}" for n in a.sizes for d in a.clusters]
     if a.degenerate:
         cases += ["grid:20", "grid:30", "circle:100", "circle:200"]
     env = dict(os.environ, OMP_NUM_THREADS="1")

@@ -72,7 +72,15 @@ class Trisector:
 
 @wp.struct
 class BallGrid:
-    """Uniform grid over the ball centres, cell lists in CSR form.
+    """Grid over the ball centres, cell lists in CSR form.
+
+    Cells are ``h`` wide from ``lower`` when ``uniform`` is 1. Otherwise (``uniform`` 0: the
+    centres leave gaps wider than a few cells along an axis, as two clusters far apart do) the
+    cells along each axis are ``h`` wide inside the occupied stretches, and each gap between two
+    stretches is one empty cell: ``bounds`` holds the cells' lower bounds relative to ``lower``
+    and the last upper bound, for x (nx + 1 values), then y (ny + 1), then z (nz + 1)
+    (:func:`cell_coord`, :func:`cell_bound`). The cells then stay about as wide as the ball
+    spacing inside the clusters, so a query scans only the balls near it.
 
     ``cell_start`` has ``nx*ny*nz + 1`` entries; balls of cell c are
     ``cell_balls[cell_start[c]:cell_start[c+1]]``, and ``cell_spheres`` holds their (centre, radius)
@@ -89,6 +97,8 @@ class BallGrid:
     nx: int
     ny: int
     nz: int
+    uniform: int
+    bounds: wp.array(dtype=wp.float64)
     cell_start: wp.array(dtype=int)
     cell_balls: wp.array(dtype=int)
     cell_spheres: wp.array(dtype=wp.vec4d)
@@ -395,9 +405,44 @@ def tangent_to_fourth(
 
 
 @wp.func
-def cell_coord(g: BallGrid, x: wp.float64, n: int) -> int:
-    c = int(wp.floor(x / g.h))
-    return wp.clamp(c, 0, n - 1)
+def cell_coord(g: BallGrid, x: wp.float64, axis: int) -> int:
+    """The cell index along ``axis`` (0, 1, 2) of the coordinate x relative to ``g.lower``,
+    clamped to the grid: floor(x / h) on a uniform grid, else the last cell whose lower bound
+    (``g.bounds``) is <= x."""
+    n = g.nx
+    off = int(0)
+    if axis == 1:
+        n = g.ny
+        off = g.nx + 1
+    elif axis == 2:
+        n = g.nz
+        off = g.nx + g.ny + 2
+    if g.uniform != 0:
+        c = int(wp.floor(x / g.h))
+        return wp.clamp(c, 0, n - 1)
+    lo = int(0)
+    hi = n - 1
+    while lo < hi:
+        mid = (lo + hi + 1) / 2
+        if g.bounds[off + mid] <= x:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@wp.func
+def cell_bound(g: BallGrid, i: int, axis: int) -> wp.float64:
+    """Absolute coordinate of the lower bound of cell i along ``axis`` (i = n: the upper bound of
+    the last cell)."""
+    if g.uniform != 0:
+        return g.lower[axis] + wp.float64(i) * g.h
+    off = int(0)
+    if axis == 1:
+        off = g.nx + 1
+    elif axis == 2:
+        off = g.nx + g.ny + 2
+    return g.lower[axis] + g.bounds[off + i]
 
 
 @wp.func
@@ -598,9 +643,9 @@ def grid_box_lo(g: BallGrid, i: int, j: int, k: int, ball_lo: wp.array(dtype=wp.
     on the grid's boundary to ``ball_lo[idx]``, the lower corner of their balls' box (the grid may
     leave stray balls outside its box, :func:`vdswarp.voronoi._dense_box`; they sit in the boundary
     cells). +inf there (no balls) leaves the cells' corner."""
-    x = g.lower[0] + wp.float64(i) * g.h
-    y = g.lower[1] + wp.float64(j) * g.h
-    z = g.lower[2] + wp.float64(k) * g.h
+    x = cell_bound(g, i, 0)
+    y = cell_bound(g, j, 1)
+    z = cell_bound(g, k, 2)
     if i == 0 or j == 0 or k == 0:
         b = ball_lo[idx]
         if i == 0:
@@ -615,9 +660,9 @@ def grid_box_lo(g: BallGrid, i: int, j: int, k: int, ball_lo: wp.array(dtype=wp.
 @wp.func
 def grid_box_hi(g: BallGrid, i: int, j: int, k: int, ball_hi: wp.array(dtype=wp.vec3d), idx: int) -> wp.vec3d:
     """Upper corner of the box of :func:`grid_box_lo` for the cells up to (i, j, k)."""
-    x = g.lower[0] + wp.float64(i + 1) * g.h
-    y = g.lower[1] + wp.float64(j + 1) * g.h
-    z = g.lower[2] + wp.float64(k + 1) * g.h
+    x = cell_bound(g, i + 1, 0)
+    y = cell_bound(g, j + 1, 1)
+    z = cell_bound(g, k + 1, 2)
     if i == g.nx - 1 or j == g.ny - 1 or k == g.nz - 1:
         b = ball_hi[idx]
         if i == g.nx - 1:
@@ -1331,12 +1376,12 @@ def trace_edge(
         lo = wp.max(lo, slo) - g.lower
         hi = wp.min(wp.min(A + wp.vec3d(RA, RA, RA), B + wp.vec3d(RB, RB, RB)), C + wp.vec3d(RC, RC, RC))
         hi = wp.min(hi, shi) - g.lower
-        i0 = cell_coord(g, lo[0], g.nx)
-        j0 = cell_coord(g, lo[1], g.ny)
-        k0 = cell_coord(g, lo[2], g.nz)
-        i1 = cell_coord(g, hi[0], g.nx)
-        j1 = cell_coord(g, hi[1], g.ny)
-        k1 = cell_coord(g, hi[2], g.nz)
+        i0 = cell_coord(g, lo[0], 0)
+        j0 = cell_coord(g, lo[1], 1)
+        k0 = cell_coord(g, lo[2], 2)
+        i1 = cell_coord(g, hi[0], 0)
+        j1 = cell_coord(g, hi[1], 1)
+        k1 = cell_coord(g, hi[2], 2)
         if lo[0] > hi[0] or lo[1] > hi[1] or lo[2] > hi[2]:
             i1 = i0 - 1
         if wedge:
@@ -1563,9 +1608,9 @@ def mark_hidden(
     lo = P - wp.vec3d(R, R, R) - g.lower
     hi = P + wp.vec3d(R, R, R) - g.lower
     found = int(-1)
-    for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-        for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-            for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+    for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
+        for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
+            for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                     j = g.cell_balls[q]
@@ -1606,9 +1651,9 @@ def nearest_gap(
     for _it in range(64):
         lo = P - wp.vec3d(R, R, R) - g.lower
         hi = P + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+        for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
+            for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
+                for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         sj = g.cell_spheres[q]
@@ -1743,9 +1788,9 @@ def slide_face(
         tcap = (R - ra - rmax) * wp.float64(0.5)
         lo = A - wp.vec3d(R, R, R) - g.lower
         hi = A + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+        for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
+            for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
+                for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         sc4 = g.cell_spheres[q]
@@ -1962,12 +2007,12 @@ def hull_clear(
         return True
     lo = lo - g.lower
     hi = hi - g.lower
-    i0 = cell_coord(g, lo[0], g.nx)
-    j0 = cell_coord(g, lo[1], g.ny)
-    k0 = cell_coord(g, lo[2], g.nz)
-    i1 = cell_coord(g, hi[0], g.nx)
-    j1 = cell_coord(g, hi[1], g.ny)
-    k1 = cell_coord(g, hi[2], g.nz)
+    i0 = cell_coord(g, lo[0], 0)
+    j0 = cell_coord(g, lo[1], 1)
+    k0 = cell_coord(g, lo[2], 2)
+    i1 = cell_coord(g, hi[0], 0)
+    j1 = cell_coord(g, hi[1], 1)
+    k1 = cell_coord(g, hi[2], 2)
     for kk in range(k0, k1 + 1):
         for jj in range(j0, j1 + 1):
             for ii in range(i0, i1 + 1):
@@ -2563,9 +2608,9 @@ def vertices_entered(
     # from it (|c_x - P| - r_x >= that distance; an empty cell's box is empty)
     tp = wp.max(t, wp.float64(0.0))
     t2 = tp * tp * wp.float64(1.0 + 1.0e-12)
-    for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-        for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-            for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+    for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
+        for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
+            for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
                 dbox = box_dist2(g.cell_lo[cell], g.cell_hi[cell], P)
                 if dbox > wp.float64(0.0) and dbox >= t2:
@@ -2602,9 +2647,9 @@ def list_tangent_balls(
     if R > wp.float64(0.0):
         lo = P - wp.vec3d(R, R, R) - g.lower
         hi = P + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], g.nz), cell_coord(g, hi[2], g.nz) + 1):
-            for jj in range(cell_coord(g, lo[1], g.ny), cell_coord(g, hi[1], g.ny) + 1):
-                for ii in range(cell_coord(g, lo[0], g.nx), cell_coord(g, hi[0], g.nx) + 1):
+        for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
+            for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
+                for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         se = g.cell_spheres[q]

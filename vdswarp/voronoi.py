@@ -139,6 +139,59 @@ def _dense_box(centers: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.
     return lo, hi
 
 
+#: a stretch of more than this many cells with no centre along an axis is one empty cell
+_GAP_CELLS = 4.0
+#: tests set this to put every grid through the kernels' path for cell bounds (non-uniform cells)
+_FORCE_BOUNDS = False
+
+
+def _axis_stretches(xs: np.ndarray, ext: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends) of the occupied stretches of the sorted coordinates ``xs`` (relative to the
+    grid's lower corner, in [0, ext]): split where consecutive centres are more than
+    ``_GAP_CELLS`` cells apart; the first stretch starts at 0, the last ends at ext."""
+    cut = np.nonzero(np.diff(xs) > _GAP_CELLS * h)[0]
+    return np.concatenate([[0.0], xs[cut + 1]]), np.concatenate([xs[cut], [ext]])
+
+
+def _axis_bounds(starts: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
+    """Cell bounds along one axis: cells h wide over each stretch, one cell over each gap
+    between stretches (from the end of a stretch's cells to the start of the next stretch, which
+    is more than ``_GAP_CELLS - 1`` cells further), and the last upper bound."""
+    m = np.floor((ends - starts) / h).astype(np.int64) + 1
+    cnt = m.copy()
+    cnt[:-1] += 1  # the gap cell after every stretch but the last
+    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    b = np.repeat(starts, cnt) + h * (np.arange(int(cnt.sum())) - first)
+    return np.append(b, starts[-1] + m[-1] * h)
+
+
+def _gap_grid(rel_sorted: list, ext: np.ndarray, n: int, h: float):
+    """Cell bounds for centres that leave gaps (:class:`vdswarp.kernels.apollonius.BallGrid`,
+    ``uniform`` 0): the cell width is that of a uniform grid over the occupied stretches only
+    (8 balls a cell on average there), at least 1/256 of the longest of them, and grown until the
+    grid has at most 8 n + 64 cells and 1024 a side. Returns (h, [x, y, z bounds], occupied
+    volume), or None where it would not be finer than ``h``, the uniform grid's width."""
+    h0 = h
+    for _ in range(8):
+        st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
+        occ = np.array([float(np.sum(np.floor((e - s) / h) + 1.0)) * h for s, e in st])
+        h_new = max((float(np.prod(occ)) * 8.0 / max(n, 1)) ** (1.0 / 3.0), float(occ.max()) / 256.0, 1e-300)
+        if h_new >= 0.9 * h:
+            break
+        h = h_new
+    while True:
+        st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
+        bounds = [_axis_bounds(s, e, h) for s, e in st]
+        dims = np.array([len(b) - 1 for b in bounds], dtype=np.int64)
+        if dims.max() <= 1024 and int(np.prod(dims)) <= 8 * n + 64:
+            break
+        h *= 1.25
+    if h >= h0 and not _FORCE_BOUNDS:
+        return None
+    occ = [float(np.sum(np.floor((e - s) / h) + 1.0)) * h for s, e in st]
+    return h, bounds, float(np.prod(occ))
+
+
 def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     n = len(centers)
     lo_all, hi_all = centers.min(axis=0), centers.max(axis=0)
@@ -151,16 +204,36 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     while int(np.prod(dims)) > 8 * n + 64:
         h *= 1.25
         dims = np.minimum(np.floor(ext / h).astype(np.int64) + 1, 1024)
-    ijk = np.clip(np.floor((centers - lo) / h).astype(np.int64), 0, dims - 1)
+    rel = centers - lo
+    # centres that leave wide gaps along an axis (clusters far apart): cells as fine as inside
+    # the clusters, one cell per gap (a uniform grid over two clusters 1e4 apart held ~1000 balls
+    # a cell: 11 s against 1 s for 10k balls)
+    rel_sorted = [np.sort(np.clip(rel[:, a], 0.0, ext[a])) for a in range(3)]
+    gaps = _FORCE_BOUNDS or any(len(_axis_stretches(rel_sorted[a], float(ext[a]), h)[0]) > 1 for a in range(3))
+    fine = _gap_grid(rel_sorted, ext, n, h) if gaps else None
+    g = K.BallGrid()
+    if fine is None:
+        ijk = np.clip(np.floor(rel / h).astype(np.int64), 0, dims - 1)
+        bounds = np.concatenate([h * np.arange(d + 1) for d in dims])
+        g.uniform = 1
+    else:
+        h, bx, vol = fine
+        dims = np.array([len(b) - 1 for b in bx], dtype=np.int64)
+        # the same rule as the kernels' cell_coord: the last cell whose lower bound is <= x
+        ijk = np.column_stack([np.clip(np.searchsorted(bx[a][:-1], rel[:, a], side="right") - 1, 0, dims[a] - 1)
+                               for a in range(3)])
+        bounds = np.concatenate(bx)
+        g.uniform = 0
     cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
     order = np.argsort(cell, kind="stable")
     counts = np.bincount(cell, minlength=int(np.prod(dims)))
     start = np.zeros(len(counts) + 1, dtype=np.int32)
     np.cumsum(counts, out=start[1:])
-    g = K.BallGrid()
     g.lower = wp.vec3d(*lo)
     g.h = float(h)
     g.nx, g.ny, g.nz = (int(d) for d in dims)
+    a_bounds = wp.array(bounds, dtype=wp.float64, device=device)
+    g.bounds = a_bounds
     a_start = wp.array(start, dtype=int, device=device)
     a_balls = wp.array(order.astype(np.int32), dtype=int, device=device)
     g.cell_start = a_start
@@ -171,7 +244,8 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     g.cell_lo, g.cell_hi, g.block_lo, g.block_hi = (wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
     # the extent of all balls, stray ones too (the far radius; ``ext`` where the grid spans all)
     r_all = float(np.linalg.norm(np.maximum(hi_all - lo_all, ext))) + 2.0 * float(radii.max())
-    arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi)
+    arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi, a_bounds)
+    # spacing: the mean distance between centres where they are (the occupied volume)
     return _Grid(g, arrays, float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
 
