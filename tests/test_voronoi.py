@@ -360,6 +360,85 @@ def test_grid_of_the_dense_part_gives_the_diagram_of_the_whole_box(monkeypatch):
         assert_same_diagram(trimmed, whole)
 
 
+def test_axis_bounds_give_one_cell_per_gap():
+    """Cells h wide over the occupied stretches of an axis, one empty cell over each gap, every
+    coordinate in its cell by the kernels' rule (the last cell whose lower bound is <= x)."""
+    rng = np.random.default_rng(31)
+    xs = np.sort(np.concatenate([rng.uniform(0, 10, 50), rng.uniform(100, 105, 30), rng.uniform(1000, 1003, 20)]))
+    xs -= xs[0]
+    h = 1.0
+    s, e = voronoi._axis_stretches(xs, float(xs[-1]), h)
+    assert len(s) == 3
+    b = voronoi._axis_bounds(s, e, h)
+    assert (np.diff(b) > 0).all() and b[0] == 0.0
+    i = np.searchsorted(b[:-1], xs, side="right") - 1
+    assert ((b[i] <= xs) & (xs < b[i + 1])).all()
+    width = np.diff(b)
+    used = np.bincount(i, minlength=len(width)) > 0
+    np.testing.assert_allclose(width[used], h)
+    assert (width > 4 * h).sum() == 2 and not used[width > 4 * h].any()
+    assert len(width) < 30  # 1003 / h uniform cells otherwise
+
+
+def test_clusters_far_apart_match_brute_force(monkeypatch):
+    """Two small clusters 400..2000 apart, on a grid with a cell per gap (a gap there is any
+    stretch of more than one cell with no centre, so small sets get them too): the diagram is
+    that of the brute-force oracle."""
+    monkeypatch.setattr(voronoi, "_GAP_CELLS", 1.0)
+    monkeypatch.setattr(voronoi, "_FORCE_BOUNDS", True)
+    rng = np.random.default_rng(37)
+    for k in range(10):
+        a, ra = random_set(rng, int(rng.integers(8, 20)), "overlapping")
+        b, rb = random_set(rng, int(rng.integers(8, 20)), "nonoverlapping" if k % 2 else "overlapping")
+        u = rng.normal(size=3)
+        c = np.vstack([a, b + 10.0 ** rng.uniform(2.6, 3.3) * u / np.linalg.norm(u)])
+        r = np.append(ra, rb)
+        g = voronoi._make_grid(c, r, "cpu")
+        b = g.arrays[-1].numpy()
+        nx, ny = g.struct.nx, g.struct.ny
+        axes = (b[:nx + 1], b[nx + 1:nx + ny + 2], b[nx + ny + 2:])
+        assert g.struct.uniform == 0 and any(not np.allclose(np.diff(x), g.h) for x in axes)  # a gap cell
+        assert_same_vertices(voronoi.build(c, r), c, r)
+
+
+def test_clusters_far_apart_get_cells_as_fine_as_one_cluster(monkeypatch):
+    """Two clusters 1e3 and 1e5 apart: a uniform grid over both held hundreds of balls a cell
+    (two clusters of 5,000 balls 1e4 apart took 11 s against 1 s for one of 10,000); with a cell
+    per gap a cell holds a few, and the diagram is the one the uniform grid gives."""
+    rng = np.random.default_rng(41)
+    for offset in (1e3, 1e5):
+        a, ra = random_set(rng, 500, "overlapping")
+        b, rb = random_set(rng, 400, "overlapping")
+        c = np.vstack([a, b + offset * np.array([1.0, 0.3, -0.2])])
+        r = np.append(ra, rb)
+        g = voronoi._make_grid(c, r, "cpu")
+        assert g.struct.uniform == 0 and np.diff(g.arrays[0].numpy()).max() <= 40
+        fine = voronoi.build(c, r)
+        with monkeypatch.context() as m:
+            m.setattr(voronoi, "_gap_grid", lambda *args: None)
+            assert np.diff(voronoi._make_grid(c, r, "cpu").arrays[0].numpy()).max() > 100
+            coarse = voronoi.build(c, r)
+        assert_same_diagram(fine, coarse)
+        moved = c + rng.normal(scale=0.01, size=c.shape)
+        assert_same_diagram(fine.update(moved), coarse.update(moved))
+
+
+def test_cell_bounds_path_gives_the_same_diagram(monkeypatch, shared):
+    """The kernels' non-uniform path (cell bounds, a binary search per coordinate) on sets without
+    gaps, forced: the same diagrams as the uniform path (floor(x / h))."""
+    rng = np.random.default_rng(43)
+    g = np.stack(np.meshgrid(*[np.arange(5)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
+    sets = [random_set(rng, 600, "overlapping"), random_set(rng, 300, "ratio20"), (2.0 * g, np.full(len(g), 0.7)),
+            read_balls(shared / "data" / "balls" / "voronota_1ema_gfp.xyzr")]
+    for c, r in sets:
+        uniform = voronoi.build(c, r)
+        with monkeypatch.context() as m:
+            m.setattr(voronoi, "_FORCE_BOUNDS", True)
+            assert voronoi._make_grid(c, r, "cpu").struct.uniform == 0
+            bounds = voronoi.build(c, r)
+        assert_same_diagram(uniform, bounds)
+
+
 @pytest.mark.parametrize("n_a, n_b, seed, offset", [(30, 20, 0, 1e4), (20, 14, 1, 1e4), (20, 14, 1, 3e4),
                                                    (20, 14, 3, 3e4)])
 def test_two_far_clusters(n_a, n_b, seed, offset):

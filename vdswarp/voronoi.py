@@ -165,31 +165,52 @@ def _axis_bounds(starts: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
     return np.append(b, starts[-1] + m[-1] * h)
 
 
-def _gap_grid(rel_sorted: list, ext: np.ndarray, n: int, h: float):
+def _gap_grid(rel: np.ndarray, rel_sorted: list, ext: np.ndarray, n: int, h: float):
     """Cell bounds for centres that leave gaps (:class:`vdswarp.kernels.apollonius.BallGrid`,
-    ``uniform`` 0): the cell width is that of a uniform grid over the occupied stretches only
-    (8 balls a cell on average there), at least 1/256 of the longest of them, and grown until the
-    grid has at most 8 n + 64 cells and 1024 a side. Returns (h, [x, y, z bounds], occupied
-    volume), or None where it would not be finer than ``h``, the uniform grid's width."""
+    ``uniform`` 0). The cell width starts as that of a uniform grid over the occupied stretches
+    of the three axes, then is refined until the occupied cells hold about 8 balls on average,
+    as a uniform grid's cells do in a uniform set (the stretches' product counts every pairing
+    of stretches: two clusters on a diagonal fill 2 of its 8 boxes), and is at least 1/256 of the
+    longest stretch; it grows until the grid has at most 8 n + 64 cells and 1024 a side.
+    Returns (h, [x, y, z bounds], occupied volume, cell coordinates (n, 3)), or None where that
+    would not be finer than ``h``, the uniform grid's width."""
     h0 = h
+
+    def cells(h):
+        st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
+        bounds = [_axis_bounds(s, e, h) for s, e in st]
+        dims = np.array([len(x) - 1 for x in bounds], dtype=np.int64)
+        return st, bounds, dims
+
+    def floor_h(st, h):
+        occ = np.array([float(np.sum(np.floor((e - s) / h) + 1.0)) * h for s, e in st])
+        return occ, float(occ.max()) / 256.0
+
     for _ in range(8):
         st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
-        occ = np.array([float(np.sum(np.floor((e - s) / h) + 1.0)) * h for s, e in st])
-        h_new = max((float(np.prod(occ)) * 8.0 / max(n, 1)) ** (1.0 / 3.0), float(occ.max()) / 256.0, 1e-300)
+        occ, h_min = floor_h(st, h)
+        h_new = max((float(np.prod(occ)) * 8.0 / max(n, 1)) ** (1.0 / 3.0), h_min, 1e-300)
         if h_new >= 0.9 * h:
             break
         h = h_new
-    while True:
-        st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
-        bounds = [_axis_bounds(s, e, h) for s, e in st]
-        dims = np.array([len(b) - 1 for b in bounds], dtype=np.int64)
-        if dims.max() <= 1024 and int(np.prod(dims)) <= 8 * n + 64:
+    for it in range(4):
+        st, bounds, dims = cells(h)
+        ijk = np.column_stack([np.clip(np.searchsorted(bounds[a][:-1], rel[:, a], side="right") - 1, 0, dims[a] - 1)
+                               for a in range(3)])
+        per = n / len(np.unique((ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]))
+        h_min = floor_h(st, h)[1]
+        if per <= 12.0 or it == 3 or h <= h_min:
             break
+        h = max(h * (8.0 / per) ** (1.0 / 3.0), h_min)
+    while dims.max() > 1024 or int(np.prod(dims)) > 8 * n + 64:
         h *= 1.25
+        st, bounds, dims = cells(h)
     if h >= h0 and not _FORCE_BOUNDS:
         return None
-    occ = [float(np.sum(np.floor((e - s) / h) + 1.0)) * h for s, e in st]
-    return h, bounds, float(np.prod(occ))
+    ijk = np.column_stack([np.clip(np.searchsorted(bounds[a][:-1], rel[:, a], side="right") - 1, 0, dims[a] - 1)
+                           for a in range(3)])
+    cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
+    return h, bounds, len(np.unique(cell)) * h**3, ijk
 
 
 def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
@@ -210,18 +231,16 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     # a cell: 11 s against 1 s for 10k balls)
     rel_sorted = [np.sort(np.clip(rel[:, a], 0.0, ext[a])) for a in range(3)]
     gaps = _FORCE_BOUNDS or any(len(_axis_stretches(rel_sorted[a], float(ext[a]), h)[0]) > 1 for a in range(3))
-    fine = _gap_grid(rel_sorted, ext, n, h) if gaps else None
+    fine = _gap_grid(rel, rel_sorted, ext, n, h) if gaps else None
     g = K.BallGrid()
     if fine is None:
         ijk = np.clip(np.floor(rel / h).astype(np.int64), 0, dims - 1)
         bounds = np.concatenate([h * np.arange(d + 1) for d in dims])
         g.uniform = 1
     else:
-        h, bx, vol = fine
+        # cell coordinates by the kernels' rule (cell_coord): the last cell whose lower bound is <= x
+        h, bx, vol, ijk = fine
         dims = np.array([len(b) - 1 for b in bx], dtype=np.int64)
-        # the same rule as the kernels' cell_coord: the last cell whose lower bound is <= x
-        ijk = np.column_stack([np.clip(np.searchsorted(bx[a][:-1], rel[:, a], side="right") - 1, 0, dims[a] - 1)
-                               for a in range(3)])
         bounds = np.concatenate(bx)
         g.uniform = 0
     cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
