@@ -6,7 +6,7 @@ The same kernels build the diagram on ``cuda:0`` and on the CPU; the topology mu
 ``update`` after a small motion must equal a CPU ``build`` of the moved set. Prints one line per
 case and exits 1 on any difference.
 
-    python3 benchmarks/gpu_check.py    # random 2k and 10k, a jittered lattice, 3k + 2 stray balls, GFP
+    python3 benchmarks/gpu_check.py    # random 2k and 10k, a jittered lattice, 3k + 2 stray balls, 2 clusters, GFP
 """
 
 from __future__ import annotations
@@ -36,6 +36,10 @@ def cases():
     # stray balls: the grid spans the dense part, the two far balls sit in its boundary cells
     c, r = random_balls(3000, seed=5)
     yield "3k + 2 stray", np.vstack([c, [[1.0e4, 5.0, 5.0], [-3.0e5, 2.0e5, 1.0]]]), np.append(r, [1.0, 0.8])
+    # two clusters far apart: the grid's cells are as fine as in one, and each gap is one cell
+    ca, ra = random_balls(2000, seed=6)
+    cb, rb = random_balls(1500, seed=7)
+    yield "2 clusters 1e4", np.vstack([ca, cb + 1.0e4 * np.array([1.0, 0.3, -0.2])]), np.append(ra, rb)
     gfp = ROOT.parent / "shared" / "data" / "balls" / "voronota_1ema_gfp.xyzr"
     if gfp.exists():
         yield "GFP", *read_balls(gfp)
