@@ -509,6 +509,13 @@ def tangent_spheres(A: np.ndarray, B: np.ndarray):
     good = nu > 1e-10
     u1[good] /= nu[good, None]
     AAT = An @ An.transpose(0, 2, 1)
+    # nearly rank 3 (a short cofactor vector): the batched solve need not raise on a Gram matrix
+    # singular to round-off (OpenBLAS on an AMD EPYC returned a huge solution for the torus rows
+    # of test_singular_tangent_system_is_skipped), so its conditioning decides, as in the
+    # fallback of _solve_gram
+    weak = np.nonzero(good & (nu < 1e-6))[0]
+    if len(weak):
+        good[weak] = np.linalg.cond(AAT[weak]) < 1e14
     u0 = np.zeros((N, 5))
     if good.any():
         gi = np.nonzero(good)[0]

@@ -7,8 +7,10 @@ empty arc of the trisector conic of three balls, a *face* is a pair of neighbour
 Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
 ``vdswarp/kernels/apollonius.py`` for the geometry):
 
-1. A uniform grid of the centres (of their dense part: stray balls far away go to the boundary
-   cells, :func:`_dense_box`). Hidden balls (inside another ball; of identical balls the later
+1. A grid of the centres (of their dense part: stray balls far away go to the boundary cells,
+   :func:`_dense_box`), uniform, or where the centres leave gaps of more than four cells along an
+   axis (clusters far apart), with cells as fine as inside the clusters and one cell per gap
+   (:func:`_gap_grid`). Hidden balls (inside another ball; of identical balls the later
    one) are marked and take no part: their cells are empty.
 2. Seeds, one per visible ball i, all in parallel: the ball j of smallest gap gives an empty sphere
    tangent to i and j (on the segment between them); sliding it over the face (i, j) in a plane
