@@ -364,7 +364,8 @@ def test_axis_bounds_give_one_cell_per_gap():
     """Cells h wide over the occupied stretches of an axis, one empty cell over each gap, every
     coordinate in its cell by the kernels' rule (the last cell whose lower bound is <= x)."""
     rng = np.random.default_rng(31)
-    xs = np.sort(np.concatenate([rng.uniform(0, 10, 50), rng.uniform(100, 105, 30), rng.uniform(1000, 1003, 20)]))
+    xs = np.concatenate([rng.uniform(0, 10, 50), rng.uniform(100, 105, 30), rng.uniform(1000, 1003, 20)])
+    xs = np.sort(xs)
     xs -= xs[0]
     h = 1.0
     s, e = voronoi._axis_stretches(xs, float(xs[-1]), h)
@@ -428,7 +429,8 @@ def test_cell_bounds_path_gives_the_same_diagram(monkeypatch, shared):
     gaps, forced: the same diagrams as the uniform path (floor(x / h))."""
     rng = np.random.default_rng(43)
     g = np.stack(np.meshgrid(*[np.arange(5)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(float)
-    sets = [random_set(rng, 600, "overlapping"), random_set(rng, 300, "ratio20"), (2.0 * g, np.full(len(g), 0.7)),
+    sets = [random_set(rng, 600, "overlapping"), random_set(rng, 300, "ratio20"),
+            (2.0 * g, np.full(len(g), 0.7)),
             read_balls(shared / "data" / "balls" / "voronota_1ema_gfp.xyzr")]
     for c, r in sets:
         uniform = voronoi.build(c, r)

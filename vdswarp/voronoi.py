@@ -167,6 +167,14 @@ def _axis_bounds(starts: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
     return np.append(b, starts[-1] + m[-1] * h)
 
 
+def _bounded_coords(bounds: list, rel: np.ndarray) -> np.ndarray:
+    """Cell coordinates (n, 3) of the points ``rel`` (relative to the grid's lower corner) on a
+    grid of cell ``bounds`` per axis, by the kernels' rule (``cell_coord``): the last cell whose
+    lower bound is <= x, clamped to the grid."""
+    return np.column_stack([np.clip(np.searchsorted(b[:-1], rel[:, a], side="right") - 1, 0, len(b) - 2)
+                            for a, b in enumerate(bounds)])
+
+
 def _gap_grid(rel: np.ndarray, rel_sorted: list, ext: np.ndarray, n: int, h: float):
     """Cell bounds for centres that leave gaps (:class:`vdswarp.kernels.apollonius.BallGrid`,
     ``uniform`` 0). The cell width starts as that of a uniform grid over the occupied stretches
@@ -197,8 +205,7 @@ def _gap_grid(rel: np.ndarray, rel_sorted: list, ext: np.ndarray, n: int, h: flo
         h = h_new
     for it in range(4):
         st, bounds, dims = cells(h)
-        ijk = np.column_stack([np.clip(np.searchsorted(bounds[a][:-1], rel[:, a], side="right") - 1, 0, dims[a] - 1)
-                               for a in range(3)])
+        ijk = _bounded_coords(bounds, rel)
         per = n / len(np.unique((ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]))
         h_min = floor_h(st, h)[1]
         if per <= 12.0 or it == 3 or h <= h_min:
@@ -209,8 +216,7 @@ def _gap_grid(rel: np.ndarray, rel_sorted: list, ext: np.ndarray, n: int, h: flo
         st, bounds, dims = cells(h)
     if h >= h0 and not _FORCE_BOUNDS:
         return None
-    ijk = np.column_stack([np.clip(np.searchsorted(bounds[a][:-1], rel[:, a], side="right") - 1, 0, dims[a] - 1)
-                           for a in range(3)])
+    ijk = _bounded_coords(bounds, rel)
     cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
     return h, bounds, len(np.unique(cell)) * h**3, ijk
 
@@ -232,7 +238,8 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     # the clusters, one cell per gap (a uniform grid over two clusters 1e4 apart held ~1000 balls
     # a cell: 11 s against 1 s for 10k balls)
     rel_sorted = [np.sort(np.clip(rel[:, a], 0.0, ext[a])) for a in range(3)]
-    gaps = _FORCE_BOUNDS or any(len(_axis_stretches(rel_sorted[a], float(ext[a]), h)[0]) > 1 for a in range(3))
+    gaps = _FORCE_BOUNDS or any(len(_axis_stretches(x, float(e), h)[0]) > 1
+                                for x, e in zip(rel_sorted, ext, strict=True))
     fine = _gap_grid(rel, rel_sorted, ext, n, h) if gaps else None
     g = K.BallGrid()
     if fine is None:
