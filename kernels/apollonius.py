@@ -432,6 +432,12 @@ def cell_coord(g: BallGrid, x: wp.float64, axis: int) -> int:
 
 
 @wp.func
+def cells_of(g: BallGrid, x: wp.vec3d) -> wp.vec3i:
+    """The cell coordinates (:func:`cell_coord`) of the point x relative to ``g.lower``."""
+    return wp.vec3i(cell_coord(g, x[0], 0), cell_coord(g, x[1], 1), cell_coord(g, x[2], 2))
+
+
+@wp.func
 def cell_bound(g: BallGrid, i: int, axis: int) -> wp.float64:
     """Absolute coordinate of the lower bound of cell i along ``axis`` (i = n: the upper bound of
     the last cell)."""
@@ -2005,17 +2011,11 @@ def hull_clear(
             hi = wp.max(hi, pc + wp.vec3d(reach, reach, reach))
     if lo[0] > hi[0]:
         return True
-    lo = lo - g.lower
-    hi = hi - g.lower
-    i0 = cell_coord(g, lo[0], 0)
-    j0 = cell_coord(g, lo[1], 1)
-    k0 = cell_coord(g, lo[2], 2)
-    i1 = cell_coord(g, hi[0], 0)
-    j1 = cell_coord(g, hi[1], 1)
-    k1 = cell_coord(g, hi[2], 2)
-    for kk in range(k0, k1 + 1):
-        for jj in range(j0, j1 + 1):
-            for ii in range(i0, i1 + 1):
+    c0 = cells_of(g, lo - g.lower)
+    c1 = cells_of(g, hi - g.lower)
+    for kk in range(c0[2], c1[2] + 1):
+        for jj in range(c0[1], c1[1] + 1):
+            for ii in range(c0[0], c1[0] + 1):
                 if not corner_cell(M, Dl, cell_box_lo(g, ii, jj, kk), cell_box_hi(g, ii, jj, kk), rmax):
                     continue
                 cell = (kk * g.ny + jj) * g.nx + ii
