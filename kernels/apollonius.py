@@ -17,7 +17,7 @@ the first equation becomes ``g(t) = alpha*t^2 + 2*beta*t + gamma = mu^2``. This 
 A fourth ball e meets the trisector where a linear equation in (t, mu) holds, so a quadruple has
 0, 1 or 2 tangent spheres (:func:`trisector_cut`). Tracing an edge from a vertex means sliding the
 tangent sphere along the trisector until it first touches another ball: the smallest positive
-parameter step over all candidates. The candidates are gathered from a uniform grid of the ball
+parameter step over all candidates. The candidates are gathered from a grid of the ball
 centres (:class:`BallGrid`) in a ball around c_a whose radius certifies the result: every sphere on
 the traced arc is tangent to ball a and has radius at most ``tmax``, so any ball e that can enter
 one satisfies ``|c_e - c_a| < r_a + r_e + 2*tmax``; the search radius grows until it covers that
