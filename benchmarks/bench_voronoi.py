@@ -74,25 +74,35 @@ def one_case(spec: str, device: str, repeat: int, threads: int = 1, breakdown: b
         rng = np.random.default_rng(1)
         step = rng.normal(size=c.shape)
         step *= (0.05 * r * rng.uniform(0, 1, len(r)) / np.linalg.norm(step, axis=1))[:, None]
+        launch = voronoi._launch
         kernels = {}
-        if breakdown:
-            launch = voronoi._launch
 
-            def timed(kernel, dim, inputs, dev):
-                t1 = time.perf_counter()
-                launch(kernel, dim, inputs, dev)
-                kernels[kernel.key] = kernels.get(kernel.key, 0.0) + time.perf_counter() - t1
+        def timed(kernel, dim, inputs, dev):
+            t1 = time.perf_counter()
+            launch(kernel, dim, inputs, dev)
+            kernels[kernel.key] = kernels.get(kernel.key, 0.0) + time.perf_counter() - t1
 
-            voronoi._launch = timed
-        t0 = time.perf_counter()
-        d2 = d.update(c + step)
-        out["update_seconds"] = time.perf_counter() - t0
-        if breakdown:
+        # update and rebuild alternate, best of --repeat each (the box's noise is per minute); the
+        # breakdown is that of the fastest update
+        tu = tb = None
+        for _ in range(repeat):
+            kernels.clear()
+            if breakdown:
+                voronoi._launch = timed
+            t0 = time.perf_counter()
+            d2 = d.update(c + step)
+            dt = time.perf_counter() - t0
             voronoi._launch = launch
-            out["update_kernels"] = kernels
-        t0 = time.perf_counter()
-        d3 = voronoi.build(c + step, r, device=device, threads=threads)
-        out["rebuild_seconds"] = time.perf_counter() - t0
+            if tu is None or dt < tu:
+                tu = dt
+                if breakdown:
+                    out["update_kernels"] = dict(kernels)
+            t0 = time.perf_counter()
+            d3 = voronoi.build(c + step, r, device=device, threads=threads)
+            dt = time.perf_counter() - t0
+            tb = dt if tb is None else min(tb, dt)
+        out["update_seconds"] = tu
+        out["rebuild_seconds"] = tb
         out["update_equals_build"] = bool(
             np.array_equal(d2.vertex_balls, d3.vertex_balls) and np.array_equal(d2.faces, d3.faces)
         )
