@@ -405,18 +405,23 @@ def tangent_to_fourth(
 
 
 @wp.func
+def axis_cells(g: BallGrid, axis: int) -> wp.vec2i:
+    """(cells along ``axis``, offset of that axis's bounds in ``g.bounds``)."""
+    if axis == 1:
+        return wp.vec2i(g.ny, g.nx + 1)
+    if axis == 2:
+        return wp.vec2i(g.nz, g.nx + g.ny + 2)
+    return wp.vec2i(g.nx, 0)
+
+
+@wp.func
 def cell_coord(g: BallGrid, x: wp.float64, axis: int) -> int:
     """The cell index along ``axis`` (0, 1, 2) of the coordinate x relative to ``g.lower``,
     clamped to the grid: floor(x / h) on a uniform grid, else the last cell whose lower bound
     (``g.bounds``) is <= x."""
-    n = g.nx
-    off = int(0)
-    if axis == 1:
-        n = g.ny
-        off = g.nx + 1
-    elif axis == 2:
-        n = g.nz
-        off = g.nx + g.ny + 2
+    na = axis_cells(g, axis)
+    n = na[0]
+    off = na[1]
     if g.uniform != 0:
         c = int(wp.floor(x / g.h))
         return wp.clamp(c, 0, n - 1)
@@ -443,12 +448,7 @@ def cell_bound(g: BallGrid, i: int, axis: int) -> wp.float64:
     the last cell)."""
     if g.uniform != 0:
         return g.lower[axis] + wp.float64(i) * g.h
-    off = int(0)
-    if axis == 1:
-        off = g.nx + 1
-    elif axis == 2:
-        off = g.nx + g.ny + 2
-    return g.lower[axis] + g.bounds[off + i]
+    return g.lower[axis] + g.bounds[axis_cells(g, axis)[1] + i]
 
 
 @wp.func

@@ -175,50 +175,64 @@ def _bounded_coords(bounds: list, rel: np.ndarray) -> np.ndarray:
                             for a, b in enumerate(bounds)])
 
 
-def _gap_grid(rel: np.ndarray, rel_sorted: list, ext: np.ndarray, n: int, h: float):
-    """Cell bounds for centres that leave gaps (:class:`vdswarp.kernels.apollonius.BallGrid`,
-    ``uniform`` 0). The cell width starts as that of a uniform grid over the occupied stretches
-    of the three axes, then is refined until the occupied cells hold about 8 balls on average,
-    as a uniform grid's cells do in a uniform set (the stretches' product counts every pairing
-    of stretches: two clusters on a diagonal fill 2 of its 8 boxes), and is at least 1/256 of the
-    longest stretch; it grows until the grid has at most 8 n + 64 cells and 1024 a side.
-    Returns (h, [x, y, z bounds], occupied volume, cell coordinates (n, 3)), or None where that
-    would not be finer than ``h``, the uniform grid's width."""
+def _gap_grid(rel: np.ndarray, ext: np.ndarray, n: int, h: float):
+    """Cell bounds for centres (``rel``, relative to the grid's lower corner) that leave gaps of
+    more than ``_GAP_CELLS`` cells of the uniform grid's width ``h`` along an axis
+    (:class:`vdswarp.kernels.apollonius.BallGrid`, ``uniform`` 0). The cell width starts as that
+    of a uniform grid over the occupied stretches of the three axes, then is refined until the
+    occupied cells hold about 8 balls on average, as a uniform grid's cells do in a uniform set
+    (the stretches' product counts every pairing of stretches: two clusters on a diagonal fill 2
+    of its 8 boxes), and is at least 1/256 of the longest stretch; it grows until the grid has at
+    most 8 n + 64 cells and 1024 a side. Returns (h, [x, y, z bounds], occupied volume, cell
+    coordinates (n, 3)), or None where there is no gap or the grid would not be finer than ``h``
+    (``_FORCE_BOUNDS``: never None)."""
     h0 = h
+    xs = [np.sort(np.clip(rel[:, a], 0.0, ext[a])) for a in range(3)]
 
-    def cells(h):
-        st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
+    def stretches(h):
+        return [_axis_stretches(xs[a], float(ext[a]), h) for a in range(3)]
+
+    def cells(st, h):
         bounds = [_axis_bounds(s, e, h) for s, e in st]
-        dims = np.array([len(x) - 1 for x in bounds], dtype=np.int64)
-        return st, bounds, dims
+        return bounds, np.array([len(x) - 1 for x in bounds], dtype=np.int64)
 
-    def floor_h(st, h):
+    def occupied(st, h):  # per axis: the length of the stretches' cells; and the floor of h
         occ = np.array([float(np.sum(np.floor((e - s) / h) + 1.0)) * h for s, e in st])
         return occ, float(occ.max()) / 256.0
 
+    def coords(bounds, dims):  # cell coordinates and the number of occupied cells
+        ijk = _bounded_coords(bounds, rel)
+        return ijk, len(np.unique((ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]))
+
+    st = stretches(h)
+    if not _FORCE_BOUNDS and all(len(s) == 1 for s, _ in st):
+        return None
     for _ in range(8):
-        st = [_axis_stretches(rel_sorted[a], float(ext[a]), h) for a in range(3)]
-        occ, h_min = floor_h(st, h)
+        occ, h_min = occupied(st, h)
         h_new = max((float(np.prod(occ)) * 8.0 / max(n, 1)) ** (1.0 / 3.0), h_min, 1e-300)
         if h_new >= 0.9 * h:
             break
         h = h_new
+        st = stretches(h)
     for it in range(4):
-        st, bounds, dims = cells(h)
-        ijk = _bounded_coords(bounds, rel)
-        per = n / len(np.unique((ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]))
-        h_min = floor_h(st, h)[1]
-        if per <= 12.0 or it == 3 or h <= h_min:
+        bounds, dims = cells(st, h)
+        ijk, n_occ = coords(bounds, dims)
+        h_min = occupied(st, h)[1]
+        if n / n_occ <= 12.0 or it == 3 or h <= h_min:
             break
-        h = max(h * (8.0 / per) ** (1.0 / 3.0), h_min)
+        h = max(h * (8.0 / (n / n_occ)) ** (1.0 / 3.0), h_min)
+        st = stretches(h)
+    grown = False
     while dims.max() > 1024 or int(np.prod(dims)) > 8 * n + 64:
         h *= 1.25
-        st, bounds, dims = cells(h)
+        st = stretches(h)
+        bounds, dims = cells(st, h)
+        grown = True
     if h >= h0 and not _FORCE_BOUNDS:
         return None
-    ijk = _bounded_coords(bounds, rel)
-    cell = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
-    return h, bounds, len(np.unique(cell)) * h**3, ijk
+    if grown:
+        ijk, n_occ = coords(bounds, dims)
+    return h, bounds, n_occ * h**3, ijk
 
 
 def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
@@ -237,10 +251,7 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     # centres that leave wide gaps along an axis (clusters far apart): cells as fine as inside
     # the clusters, one cell per gap (a uniform grid over two clusters 1e4 apart held ~1000 balls
     # a cell: 11 s against 1 s for 10k balls)
-    rel_sorted = [np.sort(np.clip(rel[:, a], 0.0, ext[a])) for a in range(3)]
-    gaps = _FORCE_BOUNDS or any(len(_axis_stretches(x, float(e), h)[0]) > 1
-                                for x, e in zip(rel_sorted, ext, strict=True))
-    fine = _gap_grid(rel, rel_sorted, ext, n, h) if gaps else None
+    fine = _gap_grid(rel, ext, n, h)
     g = K.BallGrid()
     if fine is None:
         ijk = np.clip(np.floor(rel / h).astype(np.int64), 0, dims - 1)
