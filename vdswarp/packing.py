@@ -438,21 +438,33 @@ def _rows_fix(t, n):
     return A, np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)).copy()
 
 
-def _solve_gram(G, b):
+#: a Gram matrix of a tangency system with a larger condition number is treated as singular
+_GRAM_COND_MAX = 1e14
+
+
+def _solve_gram(G, b, suspect=None):
     """Solve G y = b for a batch of Gram matrices G (N, 4, 4), b (N, 4).
 
-    A numerically singular G (dependent rows, e.g. two wall rows with the same face normal; the
-    cofactor test in ``tangent_spheres`` passes matrices whose Gram determinant rounds to 0) makes
-    the batched solve raise; then each system is solved on its own and those that fail, or whose
-    condition number exceeds 1e14, are reported unsolved -- their candidates are skipped.
+    Systems whose condition number exceeds ``_GRAM_COND_MAX`` are reported unsolved -- their
+    candidates are skipped. The condition is computed for the rows of the mask ``suspect`` (nearly
+    rank-deficient systems: a batched solve need not raise on a matrix singular to round-off --
+    OpenBLAS on an AMD EPYC returned a huge solution for the torus rows of
+    test_singular_tangent_system_is_skipped), and for every row when the batched solve raises
+    (dependent rows, e.g. two wall rows with the same face normal; the cofactor test in
+    ``tangent_spheres`` passes matrices whose Gram determinant rounds to 0); then each system is
+    solved on its own.
 
     Returns (y (N, 4), solved (N,) bool)."""
+    solved = np.ones(len(G), dtype=bool)
+    if suspect is not None and suspect.any():
+        solved[suspect] = np.linalg.cond(G[suspect]) < _GRAM_COND_MAX
+    y = np.zeros(b.shape)
     try:
-        return np.linalg.solve(G, b[:, :, None])[:, :, 0], np.ones(len(G), dtype=bool)
+        y[solved] = np.linalg.solve(G[solved], b[solved][:, :, None])[:, :, 0]
+        return y, solved
     except np.linalg.LinAlgError:
         pass
-    solved = np.linalg.cond(G) < 1e14
-    y = np.zeros(b.shape)
+    solved &= np.linalg.cond(G) < _GRAM_COND_MAX
     for i in np.nonzero(solved)[0]:
         try:
             y[i] = np.linalg.solve(G[i], b[i])
@@ -509,17 +521,10 @@ def tangent_spheres(A: np.ndarray, B: np.ndarray):
     good = nu > 1e-10
     u1[good] /= nu[good, None]
     AAT = An @ An.transpose(0, 2, 1)
-    # nearly rank 3 (a short cofactor vector): the batched solve need not raise on a Gram matrix
-    # singular to round-off (OpenBLAS on an AMD EPYC returned a huge solution for the torus rows
-    # of test_singular_tangent_system_is_skipped), so its conditioning decides, as in the
-    # fallback of _solve_gram
-    weak = np.nonzero(good & (nu < 1e-6))[0]
-    if len(weak):
-        good[weak] = np.linalg.cond(AAT[weak]) < 1e14
     u0 = np.zeros((N, 5))
     if good.any():
         gi = np.nonzero(good)[0]
-        y, solved = _solve_gram(AAT[gi], Bn[gi])
+        y, solved = _solve_gram(AAT[gi], Bn[gi], suspect=nu[gi] < 1e-6)  # nearly rank 3
         good[gi[~solved]] = False
         gi = gi[solved]
         u0[gi] = np.einsum("nij,ni->nj", An[gi], y[solved])
