@@ -1421,6 +1421,55 @@ def trace_edge(
         # window, nor enter the tail first (past D, except for rtail) -- it is not solved
         margin = wp.float64(4.0) * eps_s * sc
         kmax = pieces_before(rs.best, margin, D, D_lo, sgl)
+        if not use_bb:
+            # no ball-box tests: the balls of a row of cells (along x) are contiguous, so each row
+            # is one loop over the balls of its cells that the union ball SU (+ rmax) can reach.
+            # The per-cell loop below cost ~50 ns a cell, as much as ~15 ball tests (3dlb: trace
+            # 10% faster). A row's y and z range is open on the grid's boundary (stray balls
+            # beyond its box sit in the boundary cells); every ball still gets the in_ball test
+            RU = SU[3] + rmax
+            RU2 = RU * RU
+            for kk in range(k0, k1 + 1):
+                dz = zero
+                if kk > 0:
+                    dz = wp.max(dz, cell_bound(g, kk, 2) - SU[2])
+                if kk < g.nz - 1:
+                    dz = wp.max(dz, SU[2] - cell_bound(g, kk + 1, 2))
+                for jj in range(j0, j1 + 1):
+                    dy = zero
+                    if jj > 0:
+                        dy = wp.max(dy, cell_bound(g, jj, 1) - SU[1])
+                    if jj < g.ny - 1:
+                        dy = wp.max(dy, SU[1] - cell_bound(g, jj + 1, 1))
+                    rest = RU2 - dy * dy - dz * dz
+                    if rest < zero:
+                        continue
+                    dx = wp.sqrt(rest)
+                    ii0 = wp.max(i0, cell_coord(g, SU[0] - dx - g.lower[0], 0))
+                    ii1 = wp.min(i1, cell_coord(g, SU[0] + dx - g.lower[0], 0))
+                    if ii1 < ii0:
+                        continue
+                    row = (kk * g.ny + jj) * g.nx
+                    for q in range(g.cell_start[row + ii0], g.cell_start[row + ii1 + 1]):
+                        sph = g.cell_spheres[q]
+                        E = wp.vec3d(sph[0], sph[1], sph[2])
+                        re = sph[3]
+                        if not in_ball(SU, E, re):
+                            continue
+                        e = g.cell_balls[q]
+                        if e == a or e == b or e == c:
+                            continue
+                        if verify and (e == excl or e == skip_end):
+                            continue
+                        if active[e] == 0:
+                            continue
+                        if not arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
+                                             big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
+                                             wp.min(kmax, 3)):
+                            continue
+                        rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
+                        kmax = pieces_before(rs.best, margin, D, D_lo, sgl)
+            bk1 = bk0 - 1  # (the block and cell loops below: with ball-box tests only)
         for kb in range(bk0, bk1 + 1):
           for jb in range(bj0, bj1 + 1):
             for ib in range(bi0, bi1 + 1):
