@@ -1219,8 +1219,9 @@ def trace_edge(
     up to t_far (roots past it are dropped) the tail is also one convex piece, whose hull cuts the
     balls the wedge lets through: under a bed of balls resting on a plane every ball is nearly
     tangent to the limiting half-space, and only the hull's far corner tells them apart
-    (:func:`far_form_in`). Segments with a big piece or a tail test each cell's ball box too
-    (:func:`refine_bits`).
+    (:func:`far_form_in`). Segments with a big piece or a tail test each block of 4^3 cells
+    and each cell that holds balls, with their ball boxes too (:func:`refine_bits`); the others
+    scan rows of cells against SU.
 
     Verifying (``skip_end`` >= 0, a diagram update): the arc is expected to end at the sphere at
     D_hint, tangent to ball ``skip_end``, which enters there in the direction of travel (checked
@@ -1480,6 +1481,8 @@ def trace_edge(
               ck0 = wp.max(k0, kb * 4)
               ck1 = wp.min(k1, kb * 4 + 3)
               bid = (kb * ((g.ny + 3) / 4) + jb) * ((g.nx + 3) / 4) + ib
+              if g.block_lo[bid][0] > g.block_hi[bid][0]:
+                  continue  # no balls (inside a big empty sphere most blocks and cells are empty)
               blo = grid_box_lo(g, ci0, cj0, ck0, g.block_lo, bid)
               bhi = grid_box_hi(g, ci1, cj1, ck1, g.block_hi, bid)
               if not wedge:  # (nested: Warp would evaluate cell_near in "not wedge and ...")
@@ -1487,7 +1490,7 @@ def trace_edge(
                       continue  # every piece ball lies in SU: no bit 1 here, and no tail
               bb = region_bits(blo, bhi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
                                M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
-              if bb != 0 and use_bb:
+              if bb != 0:
                   bb = refine_bits(bb, blo, bhi, g.block_lo[bid], g.block_hi[bid], A, B, C, RAb2, RBb2, RCb2,
                                    S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
                                    rmax, ra, MT, far_hull)
@@ -1496,17 +1499,17 @@ def trace_edge(
               for kk in range(ck0, ck1 + 1):
                 for jj in range(cj0, cj1 + 1):
                   for ii in range(ci0, ci1 + 1):
+                    cell = (kk * g.ny + jj) * g.nx + ii
+                    if g.cell_start[cell] == g.cell_start[cell + 1]:
+                        continue  # no balls
                     clo = cell_box_lo(g, ii, jj, kk)
                     chi = cell_box_hi(g, ii, jj, kk)
                     if not wedge:
                         if not cell_near(clo, chi, SU, rmax):
                             continue
-                    cell = (kk * g.ny + jj) * g.nx + ii
-                    bits = int(1)
-                    if use_bb:
-                        bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
-                                           M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
-                    if bits != 0 and use_bb:
+                    bits = region_bits(clo, chi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2, big3,
+                                       M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2, h2, k2s, ra)
+                    if bits != 0:
                         bits = refine_bits(bits, clo, chi, g.cell_lo[cell], g.cell_hi[cell], A, B, C, RAb2, RBb2,
                                            RCb2, S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1,
                                            D2, D3, rmax, ra, MT, far_hull)
