@@ -2068,9 +2068,11 @@ def hull_clear(
     for kk in range(c0[2], c1[2] + 1):
         for jj in range(c0[1], c1[1] + 1):
             for ii in range(c0[0], c1[0] + 1):
+                cell = (kk * g.ny + jj) * g.nx + ii
+                if g.cell_start[cell] == g.cell_start[cell + 1]:
+                    continue  # no balls
                 if not corner_cell(M, Dl, cell_box_lo(g, ii, jj, kk), cell_box_hi(g, ii, jj, kk), rmax):
                     continue
-                cell = (kk * g.ny + jj) * g.nx + ii
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                     se = g.cell_spheres[q]
                     if corner_in(M, Dl, wp.vec3d(se[0], se[1], se[2]), se[3]):
