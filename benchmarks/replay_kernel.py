@@ -65,10 +65,10 @@ def with_struct(mod, inputs: list) -> list:
     """The inputs with each Warp struct rebuilt as the variant module's own struct type."""
     out = []
     for a in inputs:
-        cls = getattr(mod, type(a).__name__, None) if hasattr(a, "_cls") else None
+        cls = getattr(mod, a._cls.cls.__name__, None) if hasattr(a, "_cls") else None
         if cls is not None:
             s = cls()
-            for field in a._cls.vars:
+            for field in s._cls.vars:  # (a variant's struct may lack new fields, or add some)
                 setattr(s, field, getattr(a, field))
             a = s
         out.append(a)

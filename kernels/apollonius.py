@@ -87,7 +87,8 @@ class BallGrid:
     in the same slots (one contiguous load per ball in the hot loops). ``cell_lo/cell_hi[c]``: the bounding box of
     those balls (centres +- radii; lo > hi for an empty cell); ``block_lo/block_hi`` the same for
     the blocks of 4 x 4 x 4 cells (block (ib, jb, kb) at ``(kb * nby + jb) * nbx + ib``, nbx =
-    ceil(nx / 4)). The distance from a point to a cell's ball box bounds the distance to each of
+    ceil(nx / 4)), and ``sub_lo/sub_hi`` for the sub-blocks of 2 x 2 x 2 cells (indexed alike,
+    nsx = ceil(nx / 2)). The distance from a point to a cell's ball box bounds the distance to each of
     its balls from below (|P - c_x| - r_x >= that distance), without the radius slack of the
     centre box: used where that slack is the whole signal (the walk at infinity under a flat bed).
     """
@@ -106,6 +107,8 @@ class BallGrid:
     cell_hi: wp.array(dtype=wp.vec3d)
     block_lo: wp.array(dtype=wp.vec3d)
     block_hi: wp.array(dtype=wp.vec3d)
+    sub_lo: wp.array(dtype=wp.vec3d)
+    sub_hi: wp.array(dtype=wp.vec3d)
 
 
 @wp.func
@@ -1496,9 +1499,37 @@ def trace_edge(
                                    rmax, ra, MT, far_hull)
               if bb == 0:
                   continue
-              for kk in range(ck0, ck1 + 1):
-                for jj in range(cj0, cj1 + 1):
-                  for ii in range(ci0, ci1 + 1):
+              # sub-blocks of 2 x 2 x 2 cells, then their cells: of a passing block's 64 cells
+              # only ~1 in 10 passes (a landing bed's unbounded edges: ~300 cell tests a trace)
+              for ks in range(ck0 / 2, ck1 / 2 + 1):
+               for js in range(cj0 / 2, cj1 / 2 + 1):
+                for isb in range(ci0 / 2, ci1 / 2 + 1):
+                 si0 = wp.max(ci0, isb * 2)
+                 si1 = wp.min(ci1, isb * 2 + 1)
+                 sj0 = wp.max(cj0, js * 2)
+                 sj1 = wp.min(cj1, js * 2 + 1)
+                 sk0 = wp.max(ck0, ks * 2)
+                 sk1 = wp.min(ck1, ks * 2 + 1)
+                 sid = (ks * ((g.ny + 1) / 2) + js) * ((g.nx + 1) / 2) + isb
+                 if g.sub_lo[sid][0] > g.sub_hi[sid][0]:
+                     continue  # no balls
+                 slo = grid_box_lo(g, si0, sj0, sk0, g.sub_lo, sid)
+                 shi = grid_box_hi(g, si1, sj1, sk1, g.sub_hi, sid)
+                 if not wedge:
+                     if not cell_near(slo, shi, SU, rmax):
+                         continue
+                 sbits = region_bits(slo, shi, A, B, C, RA2, RB2, RC2, S0, S1, S2, S3, big0, big1, big2,
+                                     big3, M0, M1, M2, M3, D0, D1, D2, D3, rmax, wedge, apex, n1, h1, k1s, n2,
+                                     h2, k2s, ra)
+                 if sbits != 0:
+                     sbits = refine_bits(sbits, slo, shi, g.sub_lo[sid], g.sub_hi[sid], A, B, C, RAb2, RBb2,
+                                         RCb2, S0, S1, S2, S3, big0, big1, big2, big3, M0, M1, M2, M3, D0, D1,
+                                         D2, D3, rmax, ra, MT, far_hull)
+                 if sbits == 0:
+                     continue
+                 for kk in range(sk0, sk1 + 1):
+                  for jj in range(sj0, sj1 + 1):
+                   for ii in range(si0, si1 + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     if g.cell_start[cell] == g.cell_start[cell + 1]:
                         continue  # no balls

@@ -280,17 +280,20 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     a_spheres = wp.array(np.column_stack([centers[order], radii[order]]), dtype=wp.vec4d, device=device)
     g.cell_spheres = a_spheres
     boxes = _ball_boxes(centers, radii, cell, order, counts, dims)
-    g.cell_lo, g.cell_hi, g.block_lo, g.block_hi = (wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
+    g.cell_lo, g.cell_hi, g.block_lo, g.block_hi, g.sub_lo, g.sub_hi = (
+        wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
     # the extent of all balls, stray ones too (the far radius; ``ext`` where the grid spans all)
     r_all = float(np.linalg.norm(np.maximum(hi_all - lo_all, ext))) + 2.0 * float(radii.max())
-    arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi, a_bounds)
+    arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi, g.sub_lo, g.sub_hi,
+              a_bounds)
     # spacing: the mean distance between centres where they are (the occupied volume)
     return _Grid(g, arrays, float(h), r_all, float((vol / max(n, 1)) ** (1.0 / 3.0)))
 
 
 def _ball_boxes(centers, radii, cell, order, counts, dims):
-    """Bounding boxes of the balls (centre +- radius) of every grid cell and of every block of
-    4 x 4 x 4 cells (:class:`BallGrid`); an empty cell or block has lo = +inf, hi = -inf."""
+    """Bounding boxes of the balls (centre +- radius) of every grid cell, of every block of
+    4 x 4 x 4 cells and of every sub-block of 2 x 2 x 2 (:class:`BallGrid`): (cell lo, hi, block
+    lo, hi, sub-block lo, hi); an empty one has lo = +inf, hi = -inf."""
     nc = int(np.prod(dims))
     lo = np.full((nc, 3), np.inf)
     hi = np.full((nc, 3), -np.inf)
@@ -300,14 +303,18 @@ def _ball_boxes(centers, radii, cell, order, counts, dims):
         r = radii[order][:, None]
         lo[full] = np.minimum.reduceat(centers[order] - r, first, axis=0)
         hi[full] = np.maximum.reduceat(centers[order] + r, first, axis=0)
-    nb = (np.asarray(dims) + 3) // 4
-    ijk = np.stack(np.unravel_index(np.arange(nc), (dims[2], dims[1], dims[0]))[::-1], axis=1) // 4
-    block = (ijk[:, 2] * nb[1] + ijk[:, 1]) * nb[0] + ijk[:, 0]
-    blo = np.full((int(np.prod(nb)), 3), np.inf)
-    bhi = np.full((int(np.prod(nb)), 3), -np.inf)
-    np.minimum.at(blo, block[full], lo[full])
-    np.maximum.at(bhi, block[full], hi[full])
-    return lo, hi, blo, bhi
+    ijk = np.stack(np.unravel_index(np.arange(nc), (dims[2], dims[1], dims[0]))[::-1], axis=1)
+    out = [lo, hi]
+    for side in (4, 2):
+        nb = (np.asarray(dims) + side - 1) // side
+        b = ijk // side
+        block = (b[:, 2] * nb[1] + b[:, 1]) * nb[0] + b[:, 0]
+        blo = np.full((int(np.prod(nb)), 3), np.inf)
+        bhi = np.full((int(np.prod(nb)), 3), -np.inf)
+        np.minimum.at(blo, block[full], lo[full])
+        np.maximum.at(bhi, block[full], hi[full])
+        out += [blo, bhi]
+    return tuple(out)
 
 
 # ----------------------------------------------------------------------------------------------
