@@ -1216,9 +1216,9 @@ def trace_edge(
     never crosses the bottom of an open branch, an extreme of a big ellipse, or (descending from a
     big sphere) the point where the radius halves: pieces stay monotone and their hulls thin.
     Far radius (``t_far``): an open arc reaching it is unbounded; an ellipse arc is searched up to
-    it and then ends there too (flag ``far``). Past 2 x the extent (or once the arc climbs from a
-    big sphere with nothing met) an open arc's tail to infinity is covered by a wedge in (t, mu)
-    whose linear-form test is a sphere at the apex and two half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls;
+    it and then ends there too (flag ``far``). Past 2 x the extent an open arc's tail to infinity
+    is covered by a wedge in (t, mu) whose linear-form test is a sphere at the apex and two
+    half-spaces, so "no ball met" on an unbounded edge is certified without scanning all balls;
     up to t_far (roots past it are dropped) the tail is also one convex piece, whose hull cuts the
     balls the wedge lets through: under a bed of balls resting on a plane every ball is nearly
     tangent to the limiting half-space, and only the hull's far corner tells them apart
@@ -1635,13 +1635,8 @@ def trace_edge(
             D = descent_cap(tri, s0, dir, D_lo, t_lo, D * grow + r_guess, big_r)
             t_next = trisector_t_at(tri, s0 + dir * D)
             up = dir * trisector_mu_at(tri, s0 + dir * D) > zero
-            # the wedge covers the rest of the arc (roots past t_far are dropped): past 2 x the
-            # extent, or as soon as the arc climbs from a big sphere with nothing met (then the
-            # edge is most likely unbounded, and the climb's big segments cost more than the
-            # wedge's one scan: a landing bed of 10k, its ~4.8k unbounded edges, trace -5%)
-            climb = t_next > t_tail or early_tail != 0 or grow == GROW_UP
-            if climb and up and tri.alpha > wp.float64(1.0e-6):
-                tail = True
+            if (t_next > t_tail or early_tail != 0) and up and tri.alpha > wp.float64(1.0e-6):
+                tail = True  # the wedge covers the rest of the arc (roots past t_far are dropped)
             elif t_next > t_far and up:
                 # search up to the point of radius t_far (mu^2 = g(t_far) there), then the edge is
                 # unbounded: the segment must not stop short of it, a root may lie just before it
