@@ -4,7 +4,8 @@ Times a kernel change without the build's noise around it: the launches of ``--k
 one-thread ``build`` are recorded (their inputs), then replayed with the installed
 ``vdswarp.kernels.apollonius`` and with each VARIANT (a copy of ``kernels/apollonius.py`` with the
 change), interleaved, best of ``--repeat`` each. Every variant's outputs are compared with the
-installed module's first: a change meant to be exact must report 0 differing items. On a noisy
+installed module's first, per array argument (in the order of the kernel's array arguments): a
+change meant to be exact must report none, or differences in work counters only. On a noisy
 box, interleaving is what makes a 5-10 % difference visible (back-to-back builds drift by 10-40 %).
 
     python benchmarks/replay_kernel.py /tmp/variant.py                       # 3dlb, trace_from
@@ -112,8 +113,11 @@ def main(argv=None) -> int:
         if mod is voronoi.K:
             continue
         _, got = replay(mod, a.kernel, calls, keep=True)
-        diff = sum(differing(x, y) for g, f in zip(got, ref, strict=True) for x, y in zip(g, f, strict=True))
-        print(f"{name}: {diff} array items differ from the installed module's (inputs and outputs)")
+        per_arg = np.zeros(len(ref[0]), dtype=np.int64)
+        for g, f in zip(got, ref, strict=True):
+            per_arg += [differing(x, y) for x, y in zip(g, f, strict=True)]
+        where = ", ".join(f"array argument {k}: {v}" for k, v in enumerate(per_arg) if v) or "none"
+        print(f"{name}: items differing from the installed module's: {where}")
     best = dict.fromkeys(mods, float("inf"))
     for _ in range(a.repeat):
         for name, mod in mods.items():
