@@ -1174,6 +1174,19 @@ def offer_roots(
 
 
 @wp.func
+def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end: int,
+               active: wp.array(dtype=int)) -> bool:
+    """Ball e is a candidate of the trace of (a, b, c): none of them, active, and (verifying an
+    expected end) neither the start's left-out ball nor the end's."""
+    if e == a or e == b or e == c:
+        return False
+    if verify:
+        if e == excl or e == skip_end:
+            return False
+    return active[e] != 0
+
+
+@wp.func
 def trace_edge(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
@@ -1461,11 +1474,7 @@ def trace_edge(
                         if not in_ball(SU, E, re):
                             continue
                         e = g.cell_balls[q]
-                        if e == a or e == b or e == c:
-                            continue
-                        if verify and (e == excl or e == skip_end):
-                            continue
-                        if active[e] == 0:
+                        if not other_ball(e, a, b, c, verify, excl, skip_end, active):
                             continue
                         if not arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
                                              big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
@@ -1500,7 +1509,9 @@ def trace_edge(
               if bb == 0:
                   continue
               # sub-blocks of 2 x 2 x 2 cells, then their cells: of a passing block's 64 cells
-              # only ~1 in 10 passes (a landing bed's unbounded edges: ~300 cell tests a trace)
+              # only ~1 in 10 passes (a landing bed's unbounded edges: ~300 cell tests a trace).
+              # The three levels' tests are written out: one wp.func for them, taking the region
+              # arguments by value, made the landing bed's trace 27 % slower
               for ks in range(ck0 / 2, ck1 / 2 + 1):
                for js in range(cj0 / 2, cj1 / 2 + 1):
                 for isb in range(ci0 / 2, ci1 / 2 + 1):
@@ -1558,11 +1569,7 @@ def trace_edge(
                             if not in_ball(SU, E, re):
                                 continue
                         e = g.cell_balls[q]
-                        if e == a or e == b or e == c:
-                            continue
-                        if verify and (e == excl or e == skip_end):
-                            continue
-                        if active[e] == 0:
+                        if not other_ball(e, a, b, c, verify, excl, skip_end, active):
                             continue
                         cand = False
                         if in_arc and in_ball(SU, E, re):
