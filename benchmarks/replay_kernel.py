@@ -10,6 +10,7 @@ box, interleaving is what makes a 5-10 % difference visible (back-to-back builds
 
     python benchmarks/replay_kernel.py /tmp/variant.py                       # 3dlb, trace_from
     python benchmarks/replay_kernel.py --balls random:10000 --kernel seed_edges /tmp/variant.py
+    python benchmarks/replay_kernel.py --balls random:10000 --move 0.05 /tmp/variant.py    # update
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ from vdswarp.io import read_balls  # noqa: E402
 BALLS = ROOT.parent / "shared" / "data" / "balls" / "voronotalt_3dlb.xyzr"
 
 
-def record(kernel: str, c: np.ndarray, r: np.ndarray) -> list:
-    """(dim, inputs) of every launch of ``kernel`` in a one-thread build of the balls."""
+def record(kernel: str, c: np.ndarray, r: np.ndarray, move: float = 0.0) -> list:
+    """(dim, inputs) of every launch of ``kernel`` in a one-thread build of the balls, or with
+    ``move`` > 0 in the ``update`` after every ball moved by up to ``move`` x its radius."""
     calls = []
     launch = voronoi._launch
 
@@ -44,9 +46,16 @@ def record(kernel: str, c: np.ndarray, r: np.ndarray) -> list:
             calls.append((dim, list(inputs)))
         launch(k, dim, inputs, device)
 
+    d = voronoi.build(c, r, threads=1) if move > 0 else None
     voronoi._launch = spy
     try:
-        voronoi.build(c, r, threads=1)
+        if d is None:
+            voronoi.build(c, r, threads=1)
+        else:
+            rng = np.random.default_rng(1)
+            u = rng.normal(size=c.shape)
+            u *= (move * r * rng.uniform(0.0, 1.0, len(r)) / np.linalg.norm(u, axis=1))[:, None]
+            d.update(c + u)
     finally:
         voronoi._launch = launch
     return calls
@@ -98,12 +107,14 @@ def main(argv=None) -> int:
     ap.add_argument("--balls", default=str(BALLS), help="an XYZR file or random:N (default: 3dlb)")
     ap.add_argument("--kernel", default="trace_from")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--move", type=float, default=0.0,
+                    help="record the update after moves of up to this x the radius, not the build")
     a = ap.parse_args(argv)
     if a.balls.startswith("random:"):
         c, r = random_balls(int(a.balls.split(":", 1)[1]), seed=0)
     else:
         c, r = read_balls(a.balls)
-    calls = record(a.kernel, c, r)
+    calls = record(a.kernel, c, r, a.move)
     if not calls:
         print(f"no launch of {a.kernel} in that build", file=sys.stderr)
         return 1
