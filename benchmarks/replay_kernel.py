@@ -5,7 +5,10 @@ one-thread ``build`` are recorded (their inputs), then replayed with the install
 ``vdswarp.kernels.apollonius`` and with each VARIANT (a copy of ``kernels/apollonius.py`` with the
 change), interleaved, best of ``--repeat`` each. Every variant's outputs are compared with the
 installed module's first, per array argument (in the order of the kernel's array arguments): a
-change meant to be exact must report none, or differences in work counters only. On a noisy
+change meant to be exact must report none, or differences in work counters only. The recorded
+arrays are reused by every replay, so the kernel must only write its outputs (``trace_from``,
+``seed_edges``, ``canonicalize_vertices`` do; a kernel that accumulates into a counter does not
+fit this harness). On a noisy
 box, interleaving is what makes a 5-10 % difference visible (back-to-back builds drift by 10-40 %).
 
     python benchmarks/replay_kernel.py /tmp/variant.py                       # 3dlb, trace_from
@@ -116,7 +119,7 @@ def main(argv=None) -> int:
         c, r = read_balls(a.balls)
     calls = record(a.kernel, c, r, a.move)
     if not calls:
-        print(f"no launch of {a.kernel} in that build", file=sys.stderr)
+        print(f"no launch of {a.kernel} in that {'update' if a.move > 0 else 'build'}", file=sys.stderr)
         return 1
     mods = {"installed": voronoi.K} | {Path(p).stem: load_variant(p) for p in a.variants}
     _, ref = replay(voronoi.K, a.kernel, calls, keep=True)

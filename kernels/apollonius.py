@@ -1235,9 +1235,9 @@ def trace_edge(
     up to t_far (roots past it are dropped) the tail is also one convex piece, whose hull cuts the
     balls the wedge lets through: under a bed of balls resting on a plane every ball is nearly
     tangent to the limiting half-space, and only the hull's far corner tells them apart
-    (:func:`far_form_in`). Segments with a big piece or a tail test each block of 4^3 cells
-    and each cell that holds balls, with their ball boxes too (:func:`refine_bits`); the others
-    scan rows of cells against SU.
+    (:func:`far_form_in`). Segments with a big piece or a tail test each block of 4^3 cells,
+    sub-block of 2^3 and cell that holds balls, with their ball boxes too (:func:`refine_bits`);
+    the others scan rows of cells against SU.
 
     Verifying (``skip_end`` >= 0, a diagram update): the arc is expected to end at the sphere at
     D_hint, tangent to ball ``skip_end``, which enters there in the direction of travel (checked

@@ -27,9 +27,9 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    every ball that can enter any sphere of the traced arc (|c_e - c_a| < r_a + r_e + 2 t_max); the
    radius grows until it does; an open edge's tail to infinity is certified by a wedge test, so no
    step scans all balls. The query reads rows of cells (a row's balls are contiguous) cut to the
-   arc's bounding ball; segments with big spheres or a tail cull blocks of 4^3 cells, sub-blocks of
-   2^3 and cells by their balls' boxes first. Each root is polished by Newton steps on the 2 x 2 system of the
-   trisector conic and the fourth ball's plane (a fourth centre nearly in the plane of three makes
+   arc's bounding ball; segments with big spheres or a tail cull blocks of 4^3 cells, sub-blocks
+   of 2^3 and cells by their balls' boxes first. Each root is polished by Newton steps on the
+   2 x 2 system of the trisector conic and the fourth ball's plane (a fourth centre nearly in the plane of three makes
    the closed-form root lose half its digits); a root whose tangency residual still exceeds 1e-7 of
    the triple's scale (a near-singular system) is discarded rather than traced.
 5. The walk at infinity: edges that reach the far radius T (below) cross the far sphere, and the
