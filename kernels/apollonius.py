@@ -1399,12 +1399,14 @@ def trace_edge(
         lo = wp.max(lo, slo) - g.lower
         hi = wp.min(wp.min(A + wp.vec3d(RA, RA, RA), B + wp.vec3d(RB, RB, RB)), C + wp.vec3d(RC, RC, RC))
         hi = wp.min(hi, shi) - g.lower
-        i0 = cell_coord(g, lo[0], 0)
-        j0 = cell_coord(g, lo[1], 1)
-        k0 = cell_coord(g, lo[2], 2)
-        i1 = cell_coord(g, hi[0], 0)
-        j1 = cell_coord(g, hi[1], 1)
-        k1 = cell_coord(g, hi[2], 2)
+        c0 = cells_of(g, lo)
+        c1 = cells_of(g, hi)
+        i0 = c0[0]
+        j0 = c0[1]
+        k0 = c0[2]
+        i1 = c1[0]
+        j1 = c1[1]
+        k1 = c1[2]
         if lo[0] > hi[0] or lo[1] > hi[1] or lo[2] > hi[2]:
             i1 = i0 - 1
         if wedge:
@@ -1704,9 +1706,11 @@ def mark_hidden(
     lo = P - wp.vec3d(R, R, R) - g.lower
     hi = P + wp.vec3d(R, R, R) - g.lower
     found = int(-1)
-    for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
-        for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
-            for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
+    c0 = cells_of(g, lo)
+    c1 = cells_of(g, hi)
+    for kk in range(c0[2], c1[2] + 1):
+        for jj in range(c0[1], c1[1] + 1):
+            for ii in range(c0[0], c1[0] + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
                 for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                     j = g.cell_balls[q]
@@ -1747,9 +1751,11 @@ def nearest_gap(
     for _it in range(64):
         lo = P - wp.vec3d(R, R, R) - g.lower
         hi = P + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
-            for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
-                for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
+        c0 = cells_of(g, lo)
+        c1 = cells_of(g, hi)
+        for kk in range(c0[2], c1[2] + 1):
+            for jj in range(c0[1], c1[1] + 1):
+                for ii in range(c0[0], c1[0] + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         sj = g.cell_spheres[q]
@@ -1884,9 +1890,11 @@ def slide_face(
         tcap = (R - ra - rmax) * wp.float64(0.5)
         lo = A - wp.vec3d(R, R, R) - g.lower
         hi = A + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
-            for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
-                for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
+        c0 = cells_of(g, lo)
+        c1 = cells_of(g, hi)
+        for kk in range(c0[2], c1[2] + 1):
+            for jj in range(c0[1], c1[1] + 1):
+                for ii in range(c0[0], c1[0] + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         sc4 = g.cell_spheres[q]
@@ -2700,9 +2708,11 @@ def vertices_entered(
     # from it (|c_x - P| - r_x >= that distance; an empty cell's box is empty)
     tp = wp.max(t, wp.float64(0.0))
     t2 = tp * tp * wp.float64(1.0 + 1.0e-12)
-    for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
-        for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
-            for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
+    c0 = cells_of(g, lo)
+    c1 = cells_of(g, hi)
+    for kk in range(c0[2], c1[2] + 1):
+        for jj in range(c0[1], c1[1] + 1):
+            for ii in range(c0[0], c1[0] + 1):
                 cell = (kk * g.ny + jj) * g.nx + ii
                 dbox = box_dist2(g.cell_lo[cell], g.cell_hi[cell], P)
                 if dbox > wp.float64(0.0) and dbox >= t2:
@@ -2739,9 +2749,11 @@ def list_tangent_balls(
     if R > wp.float64(0.0):
         lo = P - wp.vec3d(R, R, R) - g.lower
         hi = P + wp.vec3d(R, R, R) - g.lower
-        for kk in range(cell_coord(g, lo[2], 2), cell_coord(g, hi[2], 2) + 1):
-            for jj in range(cell_coord(g, lo[1], 1), cell_coord(g, hi[1], 1) + 1):
-                for ii in range(cell_coord(g, lo[0], 0), cell_coord(g, hi[0], 0) + 1):
+        c0 = cells_of(g, lo)
+        c1 = cells_of(g, hi)
+        for kk in range(c0[2], c1[2] + 1):
+            for jj in range(c0[1], c1[1] + 1):
+                for ii in range(c0[0], c1[0] + 1):
                     cell = (kk * g.ny + jj) * g.nx + ii
                     for q in range(g.cell_start[cell], g.cell_start[cell + 1]):
                         se = g.cell_spheres[q]

@@ -395,9 +395,9 @@ def test_clusters_far_apart_match_brute_force(monkeypatch):
         c = np.vstack([a, b + 10.0 ** rng.uniform(2.6, 3.3) * u / np.linalg.norm(u)])
         r = np.append(ra, rb)
         g = voronoi._make_grid(c, r, "cpu")
-        b = g.arrays[-1].numpy()
+        bounds = g.struct.bounds.numpy()
         nx, ny = g.struct.nx, g.struct.ny
-        axes = (b[:nx + 1], b[nx + 1:nx + ny + 2], b[nx + ny + 2:])
+        axes = (bounds[:nx + 1], bounds[nx + 1:nx + ny + 2], bounds[nx + ny + 2:])
         assert g.struct.uniform == 0 and any(not np.allclose(np.diff(x), g.h) for x in axes)  # a gap cell
         assert_same_vertices(voronoi.build(c, r), c, r)
 
@@ -413,11 +413,11 @@ def test_clusters_far_apart_get_cells_as_fine_as_one_cluster(monkeypatch):
         c = np.vstack([a, b + offset * np.array([1.0, 0.3, -0.2])])
         r = np.append(ra, rb)
         g = voronoi._make_grid(c, r, "cpu")
-        assert g.struct.uniform == 0 and np.diff(g.arrays[0].numpy()).max() <= 40
+        assert g.struct.uniform == 0 and np.diff(g.struct.cell_start.numpy()).max() <= 40
         fine = voronoi.build(c, r)
         with monkeypatch.context() as m:
             m.setattr(voronoi, "_gap_grid", lambda *args: None)
-            assert np.diff(voronoi._make_grid(c, r, "cpu").arrays[0].numpy()).max() > 100
+            assert np.diff(voronoi._make_grid(c, r, "cpu").struct.cell_start.numpy()).max() > 100
             coarse = voronoi.build(c, r)
         assert_same_diagram(fine, coarse)
         moved = c + rng.normal(scale=0.01, size=c.shape)

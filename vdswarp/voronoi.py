@@ -29,9 +29,10 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    step scans all balls. The query reads rows of cells (a row's balls are contiguous) cut to the
    arc's bounding ball; segments with big spheres or a tail cull blocks of 4^3 cells, sub-blocks
    of 2^3 and cells by their balls' boxes first. Each root is polished by Newton steps on the
-   2 x 2 system of the trisector conic and the fourth ball's plane (a fourth centre nearly in the plane of three makes
-   the closed-form root lose half its digits); a root whose tangency residual still exceeds 1e-7 of
-   the triple's scale (a near-singular system) is discarded rather than traced.
+   2 x 2 system of the trisector conic and the fourth ball's plane (a fourth centre nearly in the
+   plane of three makes the closed-form root lose half its digits); a root whose tangency residual
+   still exceeds 1e-7 of the triple's scale (a near-singular system) is discarded rather than
+   traced.
 5. The walk at infinity: edges that reach the far radius T (below) cross the far sphere, and the
    crossings (spheres of radius T tangent to three balls) joined by arcs (tangent to two) form a
    connected graph, the boundary of the union of the balls inflated by T. It is walked from the
