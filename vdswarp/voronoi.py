@@ -108,6 +108,7 @@ from .io import validate_balls
 
 _warp.init()
 from .kernels import apollonius as K  # noqa: E402
+from .kernels import hashtable as H  # noqa: E402
 
 __all__ = ["Diagram", "build", "insert"]
 
@@ -543,22 +544,20 @@ def _vertex_key_order(hi: np.ndarray, lo: np.ndarray, n: int) -> np.ndarray:
 class _VertexTable:
     """Growing table of canonical vertices, deduplicated by (quadruple, root).
 
-    Rows live in capacity-doubling arrays (the attributes are views of the filled part); a sorted
-    index of the keys is kept by insertion, so a lookup costs O(batch log V + V) memory moves
-    rather than a full re-sort per round.
+    Rows live in capacity-doubling arrays (the attributes are views of the filled part); their
+    keys are found in an open-addressing hash table (``kernels/hashtable.py``, at most half full),
+    so a lookup costs O(batch) (the sorted index with ``np.insert`` it replaced moved O(V) per
+    round: 56 -> 12 ms in a 3dlb build). New vertices get their ids in the order of their keys.
     """
 
     _FIELDS = (("quads", (4,), np.int64), ("p", (3,), np.float64), ("t", (), np.float64),
-               ("degenerate", (), bool), ("queued", (4,), bool))
+               ("degenerate", (), bool), ("queued", (4,), bool), ("khi", (), np.int64), ("klo", (), np.int64))
 
     def __init__(self, n: int):
         self.n = max(n, 1)
         self.size = 0
         self._buf = {name: np.zeros((16,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
-        # sorted index: keys (hi, lo) in lexicographic order and the row id of each
-        self._sh = np.zeros(0, dtype=np.int64)
-        self._sl = np.zeros(0, dtype=np.int64)
-        self._sid = np.zeros(0, dtype=np.int64)
+        self._hash_arrays(1024)
 
     def __getattr__(self, name):
         buf = self.__dict__.get("_buf")
@@ -576,6 +575,35 @@ class _VertexTable:
             nb[: self.size] = self._buf[name][: self.size]
             self._buf[name] = nb
 
+    def _hash_arrays(self, cap: int):
+        self._hk = np.zeros((cap, 4), dtype=np.int64)  # per slot: key hi, key lo, value (-1: free), pad
+        self._hk[:, 2] = -1
+        self._hw = wp.array(self._hk, dtype=wp.int64, device="cpu", copy=False)
+
+    def _probe(self, hi: np.ndarray, lo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`H.lookup_or_insert_keys` on the keys: (values or placeholders, slots)."""
+        m = len(hi)
+        found = np.empty(m, dtype=np.int64)
+        slots = np.empty(m, dtype=np.int64)
+        wp.launch(H.lookup_or_insert_keys, 1, inputs=[
+            wp.array(hi, dtype=wp.int64, device="cpu"), wp.array(lo, dtype=wp.int64, device="cpu"), m,
+            self._hw, len(self._hk) - 1,
+            wp.array(found, dtype=wp.int64, device="cpu", copy=False),
+            wp.array(slots, dtype=wp.int64, device="cpu", copy=False)], device="cpu")
+        return found, slots
+
+    def _reserve(self, need: int):
+        """Hash capacity for ``need`` keys at load <= 1/2 (re-inserting the rows when it grows)."""
+        cap = len(self._hk)
+        if 2 * need <= cap:
+            return
+        while 2 * need > cap:
+            cap *= 4
+        self._hash_arrays(cap)
+        if self.size:
+            _, slots = self._probe(self.khi, self.klo)  # distinct keys: each one inserted
+            self._hk[slots, 2] = np.arange(self.size)
+
     def _key(self, q, root):
         return _vertex_key(q, root, self.n)
 
@@ -585,52 +613,31 @@ class _VertexTable:
         if m == 0:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
         hi, lo = self._key(q, root)
-        # dedup within the batch
-        order = _vertex_key_order(hi, lo, self.n)
-        hs, ls = hi[order], lo[order]
-        first = np.ones(m, dtype=bool)
-        first[1:] = (hs[1:] != hs[:-1]) | (ls[1:] != ls[:-1])
-        grp = np.cumsum(first) - 1
-        uniq_rows = order[first]  # sorted by (hi, lo)
-        uh, ul = hs[first], ls[first]
-        ids_u = np.full(len(uniq_rows), -1, dtype=np.int64)
-        # look up in the sorted index; pos ends at the lexicographic insertion point
-        th, tl = self._sh, self._sl
-        pos = np.searchsorted(th, uh, side="left")
-        end = np.searchsorted(th, uh, side="right")
-        while True:
-            run = pos < end
-            if not run.any():
-                break
-            pc = np.minimum(pos, max(len(tl) - 1, 0))
-            hit = run & (tl[pc] == ul)
-            ids_u[hit] = self._sid[pos[hit]]
-            step = run & ~hit & (tl[pc] < ul)
-            if not step.any():
-                break
-            pos = np.where(step, pos + 1, pos)
-            end = np.where(hit, pos, end)
-        new_u = ids_u < 0
-        nnew = int(new_u.sum())
-        base = self.size
-        ids_u[new_u] = base + np.arange(nnew)
-        if nnew:
-            rows = uniq_rows[new_u]
-            self._grow(base + nnew)
-            sl = slice(base, base + nnew)
+        self._reserve(self.size + m)
+        ids, slots = self._probe(np.ascontiguousarray(hi), np.ascontiguousarray(lo))
+        # the first row of each new key holds the placeholder -(row + 2)
+        rows = np.nonzero(ids == -np.arange(2, m + 2))[0]
+        is_new = np.zeros(m, dtype=bool)
+        if len(rows):
+            rows = rows[_vertex_key_order(hi[rows], lo[rows], self.n)]
+            base = self.size
+            new_ids = np.arange(base, base + len(rows))
+            self._hk[slots[rows], 2] = new_ids
+            first_id = np.empty(m, dtype=np.int64)
+            first_id[rows] = new_ids
+            neg = ids < 0
+            ids[neg] = first_id[-ids[neg] - 2]
+            self._grow(base + len(rows))
+            sl = slice(base, base + len(rows))
             self._buf["quads"][sl] = q[rows]
             self._buf["p"][sl] = p[rows]
             self._buf["t"][sl] = t[rows]
             self._buf["degenerate"][sl] = False
             self._buf["queued"][sl] = False
-            self.size = base + nnew
-            ins = pos[new_u]  # ascending (the batch is sorted), insertion points in the old index
-            self._sh = np.insert(self._sh, ins, uh[new_u])
-            self._sl = np.insert(self._sl, ins, ul[new_u])
-            self._sid = np.insert(self._sid, ins, ids_u[new_u])
-        ids = ids_u[grp[np.argsort(order)]]
-        is_new = np.zeros(m, dtype=bool)
-        is_new[uniq_rows[new_u]] = True
+            self._buf["khi"][sl] = hi[rows]
+            self._buf["klo"][sl] = lo[rows]
+            self.size = base + len(rows)
+            is_new[rows] = True
         dg = self.degenerate
         np.logical_or.at(dg, ids[degenerate], True)
         return ids, is_new
