@@ -2345,6 +2345,32 @@ def polish_vertex(centers: wp.array(dtype=wp.vec3d), radii: wp.array(dtype=wp.fl
 
 
 @wp.kernel
+def ellipse_points(
+    centers: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    triples: wp.array(dtype=wp.vec3i),
+    out_p: wp.array2d(dtype=wp.vec3d),
+    out_t: wp.array2d(dtype=wp.float64),
+):
+    """Points of the trisector of ``triples[i]`` where it is an ellipse: ``out_p[i, k]``, ``out_t[i,
+    k]`` for the k = 0..K-1 angles pi + 2 pi k / K (k = 0: the smallest sphere); ``out_t`` = F64_INF
+    where the trisector is not an ellipse. Trace starts for a search of vertex-less closed edges
+    (any empty sphere of such an edge is one)."""
+    i = wp.tid()
+    tr3 = triples[i]
+    A = centers[tr3[0]]
+    tri = make_trisector(A, radii[tr3[0]], centers[tr3[1]], radii[tr3[1]], centers[tr3[2]], radii[tr3[2]])
+    K = out_t.shape[1]
+    for k in range(K):
+        out_t[i, k] = F64_INF
+        if tri.kind == TRI_ELLIPSE:
+            s = wp.float64(0.5) * TWO_PI + TWO_PI * wp.float64(k) / wp.float64(K)
+            t = trisector_t_at(tri, s)
+            out_t[i, k] = t
+            out_p[i, k] = trisector_point(tri, t, trisector_mu_at(tri, s))
+
+
+@wp.kernel
 def canonicalize_vertices(
     centers: wp.array(dtype=wp.vec3d),
     radii: wp.array(dtype=wp.float64),

@@ -142,7 +142,10 @@ def closed_edges_by_sampling(c, r, samples=256, tol=1e-9):
         t = tc + at * np.cos(th)
         P = A + q0 + t[:, None] * q1 + (np.sqrt(gmax) * np.sin(th))[:, None] * (nrm / np.sqrt(nn))
         oth = np.array([i for i in vis if i not in T], dtype=int)
-        if len(oth) == 0 or T in with_vertex:
+        if T in with_vertex:
+            continue
+        if len(oth) == 0:  # three visible balls: the whole ellipse is the edge
+            out.append(tuple(T))
             continue
         g = np.linalg.norm(c[oth][None] - P[:, None], axis=2) - r[oth][None] - t[:, None]
         if g.min() > tol:

@@ -1065,6 +1065,48 @@ def test_closed_edges_match_sampling_oracle():
     assert total >= 10  # the sets do have closed edges
 
 
+def _groove_set(rng):
+    """Two large overlapping balls, small balls around the circle where they cut (each small one
+    closes loops with both), and tiny balls on the small ones: balls on two or more closed
+    edges, some of them also on vertices."""
+    k = int(rng.integers(6, 16))
+    ang = rng.uniform(0, 2 * np.pi, k)
+    rad = rng.uniform(0.3, 0.6, k)
+    small = np.column_stack([rng.normal(0, 0.08, k), rad * np.cos(ang), rad * np.sin(ang)])
+    rs = rng.uniform(0.08, 0.2, k)
+    m = int(rng.integers(2, 8))
+    host = rng.integers(0, k, m)
+    u = rng.normal(size=(m, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    tiny = small[host] + u * rs[host, None] * rng.uniform(0.8, 1.2, (m, 1))
+    c = np.vstack([[-0.9, 0, 0], [0.9, 0, 0], small, tiny])
+    return c, np.concatenate([[1.0, 1.0], rs, rng.uniform(0.02, 0.08, m)])
+
+
+def test_closed_edges_in_a_groove_match_sampling_oracle():
+    # one seed per ball finds one closed edge of each: a small ball with two loops lost one in
+    # ~1% of these sets before the loop pass (_loop_pass); seed 7 of the generator held 4 such
+    from oracle import closed_edges_by_sampling
+
+    rng = np.random.default_rng(7)
+    total = 0
+    for _ in range(60):
+        c, r = _groove_set(rng)
+        d = voronoi.build(c, r)
+        want = closed_edges_by_sampling(c, r)
+        assert sorted(map(tuple, d.closed_edges.tolist())) == want
+        # each closed edge's three pairs are faces
+        faces = set(map(tuple, d.faces.tolist()))
+        assert all({(a, b), (a, e), (b, e)} <= faces for a, b, e in want)
+        total += len(want)
+    assert total >= 100
+    # three balls alone: the whole ellipse is the edge (the oracle once skipped sets with no
+    # fourth ball)
+    c, r = np.array([[-0.9, 0, 0], [0.9, 0, 0], [0.0, 0.45, 0.0]]), np.array([1.0, 1.0, 0.1])
+    assert closed_edges_by_sampling(c, r) == [(0, 1, 2)]
+    assert voronoi.build(c, r).closed_edges.tolist() == [[0, 1, 2]]
+
+
 @pytest.mark.parametrize("seed", [1, 2, 4, 5])
 def test_jittered_cubic_lattice_matches_brute_force(seed):
     # a cubic lattice moved by 1e-6: the 8-ball and 4-ball degeneracies split into distinct

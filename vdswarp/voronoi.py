@@ -44,6 +44,13 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    the huge spheres above and below nearly flat sets of balls, which step 3 cannot reach -- and the
    vertex-less edges infinite at both ends. In generic sets every crossing is known already and
    the walk costs ~2% of the build.
+6. The loop pass (:func:`_loop_pass`): a seed finds one edge per ball, so a ball on two closed
+   vertex-less edges (a small ball in the groove of two large overlapping ones) could keep only
+   one. Every ball of a known closed edge and every visible ball with no vertex has each triple
+   of it and two of its neighbours with an elliptic trisector (no vertex, no known edge) traced
+   from an empty sphere on the ellipse; new loops flag their balls in turn, and a trace that
+   meets a ball hands its vertex to the frontier. Where no ball is flagged (the protein sets) it
+   costs one pass over the vertex table; random 10k (62 closed edges): ~7 ms, 1% of the build.
 
 Degenerate input (five or more balls tangent to one empty sphere, as on cubic or FCC lattices):
 tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
@@ -805,6 +812,17 @@ class _Builder:
                       tol, out], (6, 7, 9), d, self.threads)
         return out.numpy() != 0
 
+    def ellipse_points(self, triples, k):
+        """:func:`K.ellipse_points`: (points (m, k, 3), radii (m, k); 1e300 where no ellipse)."""
+        m = len(triples)
+        d = self.device
+        op = wp.zeros((m, k), dtype=wp.vec3d, device=d)
+        ot = wp.zeros((m, k), dtype=wp.float64, device=d)
+        if m:
+            wp.launch(K.ellipse_points, m, inputs=[self.wc, self.wr,
+                      wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d)], outputs=[op, ot], device=d)
+        return op.numpy(), ot.numpy()
+
     def tangent_sets(self, p, t, tol, kmax):
         """:func:`K.list_tangent_balls`: (counts (m,), balls (m, kmax), -1 past the count) of the
         active balls tangent to the spheres (p, t) to ``tol`` x (r_max + |t|)."""
@@ -1302,6 +1320,87 @@ class _HullVertices:
                  np.concatenate([G for _, G in self.gens])))
 
 
+_LOOP_POINTS = 4  # trace starts tried per candidate ellipse (:func:`K.ellipse_points`)
+
+
+def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, seed_pairs, checked: list):
+    """Vertex-less closed edges that no seed met: returns the ids of vertices found on the way.
+
+    A seed finds one edge per ball, so a ball on two closed edges (a small ball in the groove of
+    two large overlapping ones: its loops with them and with a neighbour) lost one in ~1% of such
+    sets. Every ball of a known closed edge, and every visible ball without a vertex, has its
+    neighbour pairs tried: each triple (x, a, b) of it and two of its known neighbours whose
+    trisector is an ellipse, with no vertex and no known edge, is traced from the first empty
+    one of ``_LOOP_POINTS`` spheres on the ellipse (any empty sphere of a closed edge is a trace
+    start). A trace that meets nothing is a closed edge -- its balls are tried in turn -- and one
+    that meets a ball found a vertex (returned, for the frontier). ``checked``: a list of the
+    triple keys tried so far (updated). Where no ball qualifies (the proteins, a bed of balls)
+    this costs one pass over the vertex table.
+    """
+    n = b.n
+    found = []
+    while True:
+        cl = [x for x in closed if len(x)]
+        known = np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else np.zeros((0, 3), np.int64)
+        flag = np.ones(n, dtype=bool)
+        flag[table.quads.ravel()] = False
+        flag &= b.hidden_by < 0
+        flag[known.ravel()] = True
+        if not flag.any():
+            return _ids(found)
+        rows = table.quads[flag[table.quads].any(axis=1)]
+        tris = [known] + [x for x in open_free if len(x)]
+        pa = [rows[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]
+        pa += [t[:, [i, j]] for t in tris for i, j in ((0, 1), (0, 2), (1, 2))]
+        pa.append(np.asarray(seed_pairs, dtype=np.int64).reshape(-1, 2))
+        pr = np.concatenate(pa).astype(np.int64)
+        pr = np.concatenate([pr, pr[:, ::-1]])
+        pr = pr[flag[pr[:, 0]] & (pr[:, 0] != pr[:, 1])]
+        key = _unique_sorted(pr[:, 0] * n + pr[:, 1])
+        x, y = key // n, key % n
+        # pairs of neighbours of each flagged ball x: rows i < j of one group
+        off = np.searchsorted(x, x, side="left")
+        cnt = np.bincount(x, minlength=n)[x]
+        rep = cnt - (np.arange(len(x)) - off) - 1  # later rows of the group
+        i = np.repeat(np.arange(len(x)), rep)
+        j = i + 1 + (np.arange(len(i)) - np.repeat(np.cumsum(rep) - rep, rep))
+        cand = np.sort(np.column_stack([x[i], y[i], y[j]]), axis=1)
+        ck = np.unique(_triple_key(cand, n))
+        # not a triple with a vertex, a known edge, or one tried before
+        have = [_triple_key(rows[:, [a for a in range(4) if a != s]], n) for s in range(4)]
+        have += [_triple_key(t, n) for t in tris] + checked
+        have = _unique_sorted(np.concatenate(have)) if have else np.zeros(0, np.int64)
+        ck = ck[~_in_sorted(have, ck)]
+        if len(ck) == 0:
+            return _ids(found)
+        checked.append(ck)
+        tri = np.column_stack([ck // (n * n), (ck // n) % n, ck % n])
+        pts, ts = b.ellipse_points(tri, _LOOP_POINTS)
+        ell = ts[:, 0] < 1.0e299
+        tri, pts, ts = tri[ell], pts[ell], ts[ell]
+        if len(tri) == 0:
+            return _ids(found)
+        empty = ~b.entered(pts.reshape(-1, 3), ts.ravel(), 1.0e-9).reshape(len(tri), _LOOP_POINTS)
+        ok = empty.any(axis=1)
+        if not ok.any():
+            return _ids(found)
+        k = np.argmax(empty, axis=1)[ok]
+        tri = tri[ok]
+        rr = np.nonzero(ok)[0]
+        e, p, t, f = b.trace(tri, -np.ones(len(tri), np.int64), pts[rr, k], ts[rr, k], np.ones(len(tri)))
+        loop = (e < 0) & ((f & 4) != 0) & ((f & 32) == 0)
+        closed.append(tri[loop])
+        hit = e >= 0
+        if hit.any():
+            found.append(b.add_hits(table, tri[hit], e[hit], p[hit], t[hit], f[hit])[2])
+        if not loop.any():  # no ball newly flagged: the rest are tried after the frontier
+            return _ids(found)
+
+
+def _ids(parts: list) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+
 def _trace_all(
     b: _Builder, seed_pairs, seed_triples, seed_p, seed_t, prior, t_start, *, kept_edges=None, first_new=None,
     pretraced=None, hints=None, sort=True, chunk=True,
@@ -1394,6 +1493,7 @@ def _trace_all(
     nv_before = len(table.t)
     dirty = np.ones(max(2 * len(table.t), 1024), dtype=bool)
     far_done = False
+    loops_checked = []
     while True:
         if len(dirty) < len(table.t):
             dirty = np.concatenate([dirty, np.ones(max(len(table.t), len(dirty)), dtype=bool)])
@@ -1424,10 +1524,14 @@ def _trace_all(
         vq = cand[busy][rq]
         if len(vq) == 0:
             if far_done:
-                break
-            # the walk at infinity: vertices that no finite edge joins to the rest
-            far_done = True
-            ids = _far_pass(b, table, edge_rec, open_free)
+                # closed edges the seeds missed (and vertices found on the way)
+                ids = _loop_pass(b, table, closed, open_free, seed_pairs, loops_checked)
+                if len(ids) == 0:
+                    break
+            else:
+                # the walk at infinity: vertices that no finite edge joins to the rest
+                far_done = True
+                ids = _far_pass(b, table, edge_rec, open_free)
             if len(dirty) < len(table.t):
                 dirty = np.concatenate([dirty, np.ones(len(table.t), dtype=bool)])
             dirty[ids] = True
