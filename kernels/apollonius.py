@@ -2798,10 +2798,12 @@ def list_tangent_balls(
 #
 # Edges that reach the far radius cross the boundary of the union of the balls inflated by T. That
 # boundary is connected (every inflated ball contains the centre of the set, so the union is
-# star-shaped), and so is its graph: crossings (spheres of radius T tangent to three balls) joined
-# by arcs (tangent to two balls: circles). Walking it from the known crossings finds every edge
-# that reaches infinity, including those of vertices that no finite edge connects to the rest
-# (the huge spheres above and below a nearly flat set of balls).
+# star-shaped); its graph -- crossings (spheres of radius T tangent to three balls) joined by arcs
+# (tangent to two balls: circles) -- need not be: small balls on a big one whose cells meet only
+# far out make a part of it of their own, inside the big ball's patch. Walking it from the known
+# crossings finds every edge of their parts that reaches infinity, including those of vertices
+# that no finite edge connects to the rest (the huge spheres above and below a nearly flat set of
+# balls); the other parts are started from crossings of balls with no edge (``_loop_pass``).
 
 
 @wp.func

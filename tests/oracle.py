@@ -151,3 +151,40 @@ def closed_edges_by_sampling(c, r, samples=256, tol=1e-9):
         if g.min() > tol:
             out.append(tuple(T))
     return sorted(out)
+
+
+def faces_by_sampling(c, r, nrho=120, nphi=72, tol=1e-9):
+    """Pairs (i < j) of visible balls whose bisector sheet holds a sampled point nearer to i and j
+    than to every other ball: faces of the diagram (a face too small for the samples is missed,
+    so a complete diagram has at least these). The sheet |p - c_i| - r_i = |p - c_j| - r_j is a
+    hyperboloid of revolution about the line of the centres, sampled at ``nrho`` distances from
+    the axis (log-spaced, 1e-4 to 1e3 x the extent) and ``nphi`` angles around it."""
+    c = np.asarray(c, float)
+    r = np.asarray(r, float)
+    vis = np.nonzero(~hidden_mask(c, r))[0]
+    ext = np.ptp(c, axis=0).max() + 2 * r.max()
+    rho = np.concatenate([[0.0], np.logspace(-4, 3, nrho) * ext])
+    R, P = np.meshgrid(rho, np.linspace(0, 2 * np.pi, nphi, endpoint=False), indexing="ij")
+    R, P = R.ravel(), P.ravel()
+    out = []
+    for i, j in itertools.combinations(vis.tolist(), 2):
+        D = np.linalg.norm(c[j] - c[i])
+        a = 0.5 * (r[i] - r[j])  # the sheet: |p - c_i| - |p - c_j| = 2a, foci D apart
+        if D <= 2 * abs(a):
+            continue
+        u = (c[j] - c[i]) / D
+        w1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.6 else [0.0, 1.0, 0.0])
+        w1 /= np.linalg.norm(w1)
+        w2 = np.cross(u, w1)
+        b2 = 0.25 * D * D - a * a
+        x = 0.5 * D + a * np.sqrt(1.0 + R * R / b2)  # distance along the axis from c_i
+        pts = c[i] + x[:, None] * u + (R * np.cos(P))[:, None] * w1 + (R * np.sin(P))[:, None] * w2
+        di = np.linalg.norm(pts - c[i], axis=1) - r[i]
+        oth = np.array([k for k in vis if k != i and k != j], dtype=int)
+        if len(oth) == 0:
+            out.append((i, j))
+            continue
+        dk = (np.linalg.norm(pts[:, None] - c[oth][None], axis=2) - r[oth][None]).min(axis=1)
+        if (di < dk - tol * (1 + np.abs(di))).any():
+            out.append((i, j))
+    return sorted(out)

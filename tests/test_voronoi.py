@@ -1107,6 +1107,27 @@ def test_closed_edges_in_a_groove_match_sampling_oracle():
     assert voronoi.build(c, r).closed_edges.tolist() == [[0, 1, 2]]
 
 
+def test_faces_of_satellites_match_sampling_oracle():
+    # small balls on the surface of a big one, some clustered: their cells are cones that meet
+    # only far out (edges infinite at both ends, with no vertex anywhere near), in parts of the
+    # far graph that no traced edge reaches; ~1 in 160 such sets lost a face (set 2 of seed 11)
+    # before the loop pass handed such crossings to the far walk (_loop_pass, _far_pass(extra=...))
+    from oracle import faces_by_sampling
+
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        k = int(rng.integers(4, 14))
+        u = rng.normal(size=(k, 3))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        u[k // 2:] = u[0] + 0.2 * rng.normal(size=(k - k // 2, 3))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
+        r = np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
+        d = voronoi.build(c, r)
+        want = set(faces_by_sampling(c, r, nrho=60, nphi=48))
+        assert want <= set(map(tuple, d.faces.tolist()))
+
+
 @pytest.mark.parametrize("seed", [1, 2, 4, 5])
 def test_jittered_cubic_lattice_matches_brute_force(seed):
     # a cubic lattice moved by 1e-6: the 8-ball and 4-ball degeneracies split into distinct

@@ -35,7 +35,7 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    traced.
 5. The walk at infinity: edges that reach the far radius T (below) cross the far sphere, and the
    crossings (spheres of radius T tangent to three balls) joined by arcs (tangent to two) form a
-   connected graph, the boundary of the union of the balls inflated by T. It is walked from the
+   graph on the boundary of the union of the balls inflated by T. It is walked from the
    crossings of the traced edges (``walk_far_arcs``: per arc the first ball met by the sphere rolling
    on two balls, over grid blocks culled by a rate bound on the blocks' and cells' ball boxes --
    boxes of centres +- radii, so a bed of balls resting on a plane is not scanned whole per arc),
@@ -47,10 +47,14 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
 6. The loop pass (:func:`_loop_pass`): a seed finds one edge per ball, so a ball on two closed
    vertex-less edges (a small ball in the groove of two large overlapping ones) could keep only
    one. Every ball of a known closed edge and every visible ball with no vertex has each triple
-   of it and two of its neighbours with an elliptic trisector (no vertex, no known edge) traced
-   from an empty sphere on the ellipse; new loops flag their balls in turn, and a trace that
-   meets a ball hands its vertex to the frontier. Where no ball is flagged (the protein sets) it
-   costs one pass over the vertex table; random 10k (62 closed edges): ~7 ms, 1% of the build.
+   of it and two of its neighbours (a ball with no edge at all: also its nearest balls by gap),
+   with no vertex and no known edge, tried: on an ellipse, traced from an empty sphere of it;
+   new loops flag their balls in turn, and a trace that meets a ball hands its vertex to the
+   frontier. On an open trisector (of a ball with no edge) an empty far crossing starts the walk
+   at infinity again: the far graph need not be connected -- small balls on a big one whose
+   cells meet only far out form a part of it of their own, with no vertex near -- and before
+   this ~1 in 160 such sets lost a face. Where no ball is flagged (the protein sets) the pass
+   costs one pass over the vertex table; random 10k (62 closed edges): ~9 ms, 1% of the build.
 
 Degenerate input (five or more balls tangent to one empty sphere, as on cubic or FCC lattices):
 tracing never fails -- zero-length arcs join the quadruples of one empty sphere -- and the diagram
@@ -812,6 +816,22 @@ class _Builder:
                       tol, out], (6, 7, 9), d, self.threads)
         return out.numpy() != 0
 
+    def far_points(self, triples, tol):
+        """:func:`K.locate_far_crossings` at the far radius: per triple (m, 3) its two crossings
+        (rows 2i + side): points (2m, 3), empty mask (2m,) (to ``tol``; not tested when < 0),
+        inward directions (2m,), trisector kinds (2m,)."""
+        m = len(triples)
+        d = self.device
+        P = wp.zeros(2 * m, dtype=wp.vec3d, device=d)
+        ok = wp.zeros(2 * m, dtype=int, device=d)
+        dr = wp.zeros(2 * m, dtype=wp.float64, device=d)
+        kind = wp.zeros(2 * m, dtype=int, device=d)
+        if m:
+            _launch(K.locate_far_crossings, 2 * m, [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax,
+                    wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d), self.t_far, tol, P, ok, dr, kind],
+                    d)
+        return P.numpy(), ok.numpy() != 0, dr.numpy(), kind.numpy()
+
     def ellipse_points(self, triples, k):
         """:func:`K.ellipse_points`: (points (m, k, 3), radii (m, k); 1e300 where no ellipse)."""
         m = len(triples)
@@ -1321,38 +1341,49 @@ class _HullVertices:
 
 
 _LOOP_POINTS = 4  # trace starts tried per candidate ellipse (:func:`K.ellipse_points`)
+_LOOP_NEAR = 8  # nearest balls by gap added as partners of a ball with no edge at all
+_LOOP_NEAR_WORK = 20_000_000  # ... while (such balls) x (balls) stays below this (brute force)
 
 
 def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, seed_pairs, checked: list):
-    """Vertex-less closed edges that no seed met: returns the ids of vertices found on the way.
+    """Vertex-less edges that no seed met: returns (ids of the vertices found on the way, triples
+    whose far crossings start a walk at infinity that no traced edge reached).
 
     A seed finds one edge per ball, so a ball on two closed edges (a small ball in the groove of
     two large overlapping ones: its loops with them and with a neighbour) lost one in ~1% of such
     sets. Every ball of a known closed edge, and every visible ball without a vertex, has its
-    neighbour pairs tried: each triple (x, a, b) of it and two of its known neighbours whose
-    trisector is an ellipse, with no vertex and no known edge, is traced from the first empty
-    one of ``_LOOP_POINTS`` spheres on the ellipse (any empty sphere of a closed edge is a trace
-    start). A trace that meets nothing is a closed edge -- its balls are tried in turn -- and one
-    that meets a ball found a vertex (returned, for the frontier). ``checked``: a list of the
-    triple keys tried so far (updated). Where no ball qualifies (the proteins, a bed of balls)
-    this costs one pass over the vertex table.
+    neighbour pairs tried: each triple (x, a, b) of it and two of its known neighbours -- for a
+    ball with no edge at all also its ``_LOOP_NEAR`` nearest balls by gap -- with no vertex and
+    no known edge. On an elliptic trisector the triple is traced from the first empty one of
+    ``_LOOP_POINTS`` spheres on the ellipse (any empty sphere of a closed edge is a trace start):
+    a trace that meets nothing is a closed edge (its balls are tried in turn), one that meets a
+    ball found a vertex. On an open one, an empty crossing of the far sphere not yet walked is
+    returned: small balls on a big one whose cells meet only at infinity (edges infinite at both
+    ends, in a part of the far graph that no traced edge reaches; the far pass walks it).
+    ``checked``: a list of the triple keys tried so far (updated). Where no ball qualifies (the
+    proteins, a bed of balls) this costs one pass over the vertex table.
     """
     n = b.n
     found = []
+    none = np.zeros((0, 3), dtype=np.int64)
     while True:
         cl = [x for x in closed if len(x)]
-        known = np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else np.zeros((0, 3), np.int64)
+        known = np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else none
         flag = np.ones(n, dtype=bool)
         flag[table.quads.ravel()] = False
         flag &= b.hidden_by < 0
+        tris = [known] + [x for x in open_free if len(x)]
+        lone = flag.copy()  # no vertex, no edge
+        for t in tris:
+            lone[t.ravel()] = False
         flag[known.ravel()] = True
         if not flag.any():
-            return _ids(found)
+            return _ids(found), none
         rows = table.quads[flag[table.quads].any(axis=1)]
-        tris = [known] + [x for x in open_free if len(x)]
         pa = [rows[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]
         pa += [t[:, [i, j]] for t in tris for i, j in ((0, 1), (0, 2), (1, 2))]
         pa.append(np.asarray(seed_pairs, dtype=np.int64).reshape(-1, 2))
+        pa.append(_nearest_by_gap(b, np.nonzero(lone)[0], _LOOP_NEAR))
         pr = np.concatenate(pa).astype(np.int64)
         pr = np.concatenate([pr, pr[:, ::-1]])
         pr = pr[flag[pr[:, 0]] & (pr[:, 0] != pr[:, 1])]
@@ -1372,18 +1403,22 @@ def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, 
         have = _unique_sorted(np.concatenate(have)) if have else np.zeros(0, np.int64)
         ck = ck[~_in_sorted(have, ck)]
         if len(ck) == 0:
-            return _ids(found)
+            return _ids(found), none
         checked.append(ck)
         tri = np.column_stack([ck // (n * n), (ck // n) % n, ck % n])
         pts, ts = b.ellipse_points(tri, _LOOP_POINTS)
         ell = ts[:, 0] < 1.0e299
+        # far crossings only for triples of a ball with no edge (an emptiness test of a far
+        # sphere reads every grid block it reaches: ~40 us in random 10k, whose 20k candidates
+        # of the balls on its 62 closed edges took 0.9 s)
+        ft = tri[~ell & lone[tri].any(axis=1)]
+        _, far_ok, _, kind = b.far_points(ft, 1.0e-9 * b.grid.r_all)
+        far = ft[(far_ok & (kind == K.TRI_OPEN)).reshape(-1, 2).any(axis=1)]
         tri, pts, ts = tri[ell], pts[ell], ts[ell]
-        if len(tri) == 0:
-            return _ids(found)
         empty = ~b.entered(pts.reshape(-1, 3), ts.ravel(), 1.0e-9).reshape(len(tri), _LOOP_POINTS)
         ok = empty.any(axis=1)
         if not ok.any():
-            return _ids(found)
+            return _ids(found), far
         k = np.argmax(empty, axis=1)[ok]
         tri = tri[ok]
         rr = np.nonzero(ok)[0]
@@ -1393,8 +1428,26 @@ def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, 
         hit = e >= 0
         if hit.any():
             found.append(b.add_hits(table, tri[hit], e[hit], p[hit], t[hit], f[hit])[2])
-        if not loop.any():  # no ball newly flagged: the rest are tried after the frontier
-            return _ids(found)
+        if len(far) or not loop.any():  # no ball newly flagged: the rest are tried after the frontier
+            return _ids(found), far
+
+
+def _nearest_by_gap(b: _Builder, ids: np.ndarray, k: int) -> np.ndarray:
+    """Pairs (i, j) (m, 2): for each ball i of ``ids``, its ``k`` nearest active balls j by gap
+    |c_i - c_j| - r_i - r_j (brute force; none past ``_LOOP_NEAR_WORK``)."""
+    act = np.nonzero(b.hidden_by < 0)[0]
+    if len(ids) == 0 or len(ids) * len(act) > _LOOP_NEAR_WORK:
+        return np.zeros((0, 2), dtype=np.int64)
+    k = min(k, len(act) - 1)
+    out = []
+    step = max(1, 4_000_000 // len(act))
+    for s in range(0, len(ids), step):
+        ii = ids[s:s + step]
+        g = np.linalg.norm(b.c[ii][:, None] - b.c[act][None], axis=2) - b.r[ii][:, None] - b.r[act][None]
+        g[act[None, :] == ii[:, None]] = np.inf
+        jj = np.argpartition(g, k - 1, axis=1)[:, :k] if k > 0 else np.zeros((len(ii), 0), np.int64)
+        out.append(np.column_stack([np.repeat(ii, jj.shape[1]), act[jj.ravel()]]))
+    return np.concatenate(out)
 
 
 def _ids(parts: list) -> np.ndarray:
@@ -1524,9 +1577,11 @@ def _trace_all(
         vq = cand[busy][rq]
         if len(vq) == 0:
             if far_done:
-                # closed edges the seeds missed (and vertices found on the way)
-                ids = _loop_pass(b, table, closed, open_free, seed_pairs, loops_checked)
-                if len(ids) == 0:
+                # vertex-less edges the seeds missed (and vertices found on the way)
+                ids, far = _loop_pass(b, table, closed, open_free, seed_pairs, loops_checked)
+                if len(far):
+                    ids = np.concatenate([ids, _far_pass(b, table, edge_rec, open_free, extra=far)])
+                elif len(ids) == 0:
                     break
             else:
                 # the walk at infinity: vertices that no finite edge joins to the rest
@@ -1706,10 +1761,12 @@ def _report_progress(b: _Builder, rounds: int, nv: int, t_start: float) -> None:
            f"{rate:,.0f} vertices/s, ETA ~{eta:.0f} s")
 
 
-def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarray:
+def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free, extra=None) -> np.ndarray:
     """Walk the crossings of the far sphere (:func:`K.walk_far_arcs`) from those of the traced edges
     that reach infinity, and trace every crossing inwards. Adds the vertices met (returns the ids
-    of the new ones) and the edges infinite at both ends (to ``open_free``)."""
+    of the new ones) and the edges infinite at both ends (to ``open_free``). ``extra``: triples
+    (m, 3) whose empty crossings start the walk too (:func:`_loop_pass`: a part of the far graph
+    that no traced edge reaches)."""
     n = b.n
     er = [x[x[:, 4] < 0] for x in edge_rec if len(x)]
     er = np.concatenate(er) if er else np.zeros((0, 6), np.int64)
@@ -1719,14 +1776,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
     d = b.device
 
     def points(tri, tol=tol):
-        m = len(tri)
-        P = wp.zeros(2 * m, dtype=wp.vec3d, device=d)
-        ok = wp.zeros(2 * m, dtype=int, device=d)
-        dr = wp.zeros(2 * m, dtype=wp.float64, device=d)
-        kind = wp.zeros(2 * m, dtype=int, device=d)
-        _launch(K.locate_far_crossings, 2 * m, [b.grid.struct, b.wc, b.wr, b.wactive, b.rmax,
-                wp.array(tri.astype(np.int32), dtype=wp.vec3i, device=d), T, tol, P, ok, dr, kind], d)
-        return P.numpy(), ok.numpy() != 0, dr.numpy(), kind.numpy()
+        return b.far_points(tri, tol)
 
     if not len(er) and not free:
         # nothing traced reaches infinity: every seed met a closed edge or no third ball (balls
@@ -1736,7 +1786,9 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         # (traced inwards below)
         hull = _hull_crossings(b, points)
         if hull is None:
-            return np.zeros(0, dtype=np.int64)
+            if extra is None:
+                return np.zeros(0, dtype=np.int64)
+            hull = (np.zeros((0, 3), np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))
         known = np.zeros(0, dtype=np.int64)
         rows_t, rows_p, rows_d, seen = hull
         front = np.arange(len(rows_t))
@@ -1765,6 +1817,18 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free) -> np.ndarr
         seen = known  # sorted keys of the rows
         front = np.arange(len(known))
         kt = start[np.unique(np.searchsorted(key, kk_arr))] if len(kk_arr) else start[:0]
+    if extra is not None and len(extra):
+        et = np.unique(np.sort(extra, axis=1), axis=0)
+        P, ok, dr, _ = points(et)
+        idx = np.nonzero(ok)[0]
+        keys = _triple_key(et[idx // 2], n) * 2 + idx % 2
+        idx, keys = idx[~_in_sorted(seen, keys)], keys[~_in_sorted(seen, keys)]
+        front = np.concatenate([front, len(rows_t) + np.arange(len(idx))])
+        rows_t = np.concatenate([rows_t, et[idx // 2]])
+        rows_p = np.concatenate([rows_p, P[idx]])
+        rows_d = np.concatenate([rows_d, dr[idx]])
+        seen = np.union1d(seen, keys)
+        kt = np.unique(np.concatenate([kt, et[idx // 2]]), axis=0)
     # (ridge pair, third ball) of every known crossing, sorted by pair: walk candidates
     pairs3 = np.concatenate([kt[:, [0, 1]], kt[:, [0, 2]], kt[:, [1, 2]]])
     thirds = np.concatenate([kt[:, 2], kt[:, 1], kt[:, 0]])
