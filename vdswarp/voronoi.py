@@ -2028,9 +2028,12 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     if hulls is not None:  # every generator of the hull vertices (_HullVertices)
         gv = np.concatenate([gv, vid[hulls[1][0]]])
         gb = np.concatenate([gb, hulls[1][1]])
-    key = _unique_sorted(gv * max(n, 1) + gb)
-    gv_u = key // max(n, 1)
-    gb_u = key % max(n, 1)
+    if hulls is None and V == len(gid):
+        gv_u, gb_u = gv, gb  # no merge: rows already distinct, each quadruple sorted
+    else:
+        key = _unique_sorted(gv * max(n, 1) + gb)
+        gv_u = key // max(n, 1)
+        gb_u = key % max(n, 1)
     deg = np.bincount(gv_u, minlength=V)
     goff = np.zeros(V + 1, dtype=np.int64)
     np.cumsum(deg, out=goff[1:])
@@ -2046,10 +2049,12 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         newid = np.empty(V, dtype=np.int64)
         newid[order] = np.arange(V)
         vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
-        # regroup generator CSR in the new order
-        gvn = newid[gv_u]
-        o2 = np.argsort(gvn * max(n, 1) + gb_u)
-        gb_s = gb_u[o2]
+        # regroup generator CSR in the new order (four generators each: the sorted rows)
+        if V and deg.max() > 4:
+            gvn = newid[gv_u]
+            gb_s = gb_u[np.argsort(gvn * max(n, 1) + gb_u)]
+        else:
+            gb_s = vb.ravel()
         goff = np.zeros(V + 1, dtype=np.int64)
         np.cumsum(deg, out=goff[1:])
     else:
