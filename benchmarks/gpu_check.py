@@ -40,9 +40,35 @@ def cases():
     ca, ra = random_balls(2000, seed=6)
     cb, rb = random_balls(1500, seed=7)
     yield "2 clusters 1e4", np.vstack([ca, cb + 1.0e4 * np.array([1.0, 0.3, -0.2])]), np.append(ra, rb)
+    yield "loops + satellites", *loop_sets()
     gfp = ROOT.parent / "shared" / "data" / "balls" / "voronota_1ema_gfp.xyzr"
     if gfp.exists():
         yield "GFP", *read_balls(gfp)
+
+
+def loop_sets():
+    """40 small sets 10 apart on a line (the loop pass, ``_loop_pass``): two large overlapping balls
+    with small ones round the circle where they cut (closed vertex-less edges, two per small
+    ball), and small balls on a big one whose cells meet only far out."""
+    rng = np.random.default_rng(9)
+    cs, rs = [], []
+    for s in range(40):
+        if s % 2 == 0:
+            k = int(rng.integers(6, 16))
+            ang = rng.uniform(0, 2 * np.pi, k)
+            rad = rng.uniform(0.3, 0.6, k)
+            c = np.vstack([[-0.9, 0, 0], [0.9, 0, 0],
+                           np.column_stack([rng.normal(0, 0.08, k), rad * np.cos(ang), rad * np.sin(ang)])])
+            r = np.concatenate([[1.0, 1.0], rng.uniform(0.08, 0.2, k)])
+        else:
+            k = int(rng.integers(4, 14))
+            u = rng.normal(size=(k, 3))
+            u /= np.linalg.norm(u, axis=1)[:, None]
+            c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
+            r = np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
+        cs.append(c + [10.0 * s, 0.0, 0.0])
+        rs.append(r)
+    return np.vstack(cs), np.concatenate(rs)
 
 
 def differs(a, b) -> list:
