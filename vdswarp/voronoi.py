@@ -2101,12 +2101,21 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
     of = [x for x in open_free if len(x)]
     if of:
         ofe = np.unique(np.sort(np.concatenate(of), axis=1), axis=0)
-        edge_balls = np.concatenate([edge_balls, ofe])
-        edge_vertices = np.concatenate([edge_vertices, -np.ones((len(ofe), 2), dtype=np.int64)])
-        edge_dirs = np.concatenate([edge_dirs, np.ones(len(ofe))])
-        if sort:  # among the others, as :func:`_unpermute` orders them
-            eo = _edge_order(edge_balls, edge_vertices[:, 0], edge_vertices[:, 1], n, V)
-            edge_balls, edge_vertices, edge_dirs = edge_balls[eo], edge_vertices[eo], edge_dirs[eo]
+        if sort and n < 2_000_000:
+            # among the others (sorted by triple, then ends), as :func:`_unpermute` orders them:
+            # each before the edges of its triple (its ends, -1, come first); few, so inserted
+            tk = (edge_balls[:, 0] * n + edge_balls[:, 1]) * n + edge_balls[:, 2]
+            at = np.searchsorted(tk, (ofe[:, 0] * n + ofe[:, 1]) * n + ofe[:, 2], side="left")
+            edge_balls = np.insert(edge_balls, at, ofe, axis=0)
+            edge_vertices = np.insert(edge_vertices, at, -1, axis=0)
+            edge_dirs = np.insert(edge_dirs, at, 1.0)
+        else:
+            edge_balls = np.concatenate([edge_balls, ofe])
+            edge_vertices = np.concatenate([edge_vertices, -np.ones((len(ofe), 2), dtype=np.int64)])
+            edge_dirs = np.concatenate([edge_dirs, np.ones(len(ofe))])
+            if sort:
+                eo = _edge_order(edge_balls, edge_vertices[:, 0], edge_vertices[:, 1], n, V)
+                edge_balls, edge_vertices, edge_dirs = edge_balls[eo], edge_vertices[eo], edge_dirs[eo]
     cl = [x for x in closed if len(x)]
     closed_edges = (
         np.unique(np.sort(np.concatenate(cl), axis=1), axis=0) if cl else np.zeros((0, 3), dtype=np.int64)
