@@ -1107,6 +1107,42 @@ def test_closed_edges_in_a_groove_match_sampling_oracle():
     assert voronoi.build(c, r).closed_edges.tolist() == [[0, 1, 2]]
 
 
+def _groove_with_caps(rng):
+    """Two large overlapping balls, one small ball in their groove with tiny balls on its cap
+    towards ball 0, and balls on the far side of ball 1: the loop (0, 1, 2) can stay vertex-less
+    while all three balls have vertices (only a seed finds it, not the loop pass)."""
+    k = np.array([rng.normal(0, 0.02), 0.5 + rng.normal(0, 0.05), rng.normal(0, 0.05)])
+    rk = rng.uniform(0.12, 0.2)
+    m = int(rng.integers(2, 5))
+    dirs = np.column_stack([-np.abs(rng.uniform(0.5, 0.95, m)), rng.normal(0, 0.4, m), rng.normal(0, 0.4, m)])
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    tiny = k + dirs * rk * rng.uniform(0.95, 1.15, (m, 1))
+    rt = rng.uniform(0.005, 0.03, m)
+    q = int(rng.integers(3, 6))
+    d1 = rng.normal(size=(q, 3))
+    d1[:, 0] = np.abs(d1[:, 0]) + 1
+    d1 /= np.linalg.norm(d1, axis=1)[:, None]
+    far1 = np.array([0.9, 0, 0]) + d1 * rng.uniform(0.95, 1.1, (q, 1))
+    rf = rng.uniform(0.1, 0.3, q)
+    return (np.vstack([[-0.9, 0, 0], [0.9, 0, 0], k, tiny, far1]),
+            np.concatenate([[1.0, 1.0, rk], rt, rf]))
+
+
+def test_loop_of_balls_that_all_have_vertices():
+    # sets 51 and 99 of this generator (seed 0) have the closed edge (0, 1, 2) with vertices on
+    # all three balls; 5 of 400 such sets do, all found (by the seed of ball 2)
+    from oracle import closed_edges_by_sampling
+
+    rng = np.random.default_rng(0)
+    sets = [_groove_with_caps(rng) for _ in range(100)]
+    for c, r in (sets[51], sets[99]):
+        d = voronoi.build(c, r)
+        want = closed_edges_by_sampling(c, r, samples=512)
+        assert (0, 1, 2) in want
+        assert set(d.vertex_balls.ravel().tolist()) >= {0, 1, 2}
+        assert sorted(map(tuple, d.closed_edges.tolist())) == want
+
+
 def test_faces_of_satellites_match_sampling_oracle():
     # small balls on the surface of a big one, some clustered: their cells are cones that meet
     # only far out (edges infinite at both ends, with no vertex anywhere near), in parts of the
