@@ -1174,11 +1174,16 @@ def offer_roots(
 
 
 @wp.func
-def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end: int,
+def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end: int, best_e: int,
                active: wp.array(dtype=int)) -> bool:
-    """Ball e is a candidate of the trace of (a, b, c): none of them, active, and (verifying an
-    expected end) neither the start's left-out ball nor the end's."""
+    """Ball e is a candidate of the trace of (a, b, c): none of them, not ``best_e`` (the ball of
+    the best root so far: solved, both its roots kept; solved again in a later segment, its root
+    became the second best as well, at distance 0, and flagged the vertex degenerate -- 10 % of
+    a 3dlb build's vertices, each then checked for merges and for a hull of tangent balls),
+    active, and (verifying an expected end) neither the start's left-out ball nor the end's."""
     if e == a or e == b or e == c:
+        return False
+    if e == best_e:
         return False
     if verify:
         if e == excl or e == skip_end:
@@ -1476,7 +1481,7 @@ def trace_edge(
                         if not in_ball(SU, E, re):
                             continue
                         e = g.cell_balls[q]
-                        if not other_ball(e, a, b, c, verify, excl, skip_end, active):
+                        if not other_ball(e, a, b, c, verify, excl, skip_end, rs.e, active):
                             continue
                         if not arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
                                              big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
@@ -1571,7 +1576,7 @@ def trace_edge(
                             if not in_ball(SU, E, re):
                                 continue
                         e = g.cell_balls[q]
-                        if not other_ball(e, a, b, c, verify, excl, skip_end, active):
+                        if not other_ball(e, a, b, c, verify, excl, skip_end, rs.e, active):
                             continue
                         cand = False
                         if in_arc and in_ball(SU, E, re):
