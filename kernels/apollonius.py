@@ -1173,6 +1173,19 @@ def offer_roots(
     return out
 
 
+SOLVED_KEEP = wp.constant(16)
+VecSolved = wp.types.vector(length=16, dtype=wp.int32)
+
+
+@wp.func
+def was_solved(solved: VecSolved, count: int, e: int) -> bool:
+    """Is ball e among the first ``count`` entries of ``solved``?"""
+    for k in range(count):
+        if solved[k] == e:
+            return True
+    return False
+
+
 @wp.func
 def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end: int, best_e: int,
                active: wp.array(dtype=int)) -> bool:
@@ -1320,6 +1333,10 @@ def trace_edge(
     rs.t = zero
     rs.mu = zero
     rs.nsolve = 0
+    # the balls solved so far (the first SOLVED_KEEP): a later segment's scan meets them again
+    # and their roots are kept already (16 % of a 3dlb build's traces take two segments)
+    solved = VecSolved()
+    nsolved = int(0)
     for _it in range(80):
         res.niter = res.niter + 1
         send = s0 + dir * D
@@ -1487,7 +1504,13 @@ def trace_edge(
                                              big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
                                              wp.min(kmax, 3)):
                             continue
+                        if _it > 0:
+                            if was_solved(solved, nsolved, e):
+                                continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
+                        if nsolved < SOLVED_KEEP:
+                            solved[nsolved] = e
+                            nsolved = nsolved + 1
                         kmax = pieces_before(rs.best, margin, D, D_lo, sgl)
             bk1 = bk0 - 1  # (the block and cell loops below: with ball-box tests only)
         for kb in range(bk0, bk1 + 1):
@@ -1595,7 +1618,13 @@ def trace_edge(
                                 cand = far_form_in(MT, E, re, A, ra)
                         if not cand:
                             continue
+                        if _it > 0:
+                            if was_solved(solved, nsolved, e):
+                                continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
+                        if nsolved < SOLVED_KEEP:
+                            solved[nsolved] = e
+                            nsolved = nsolved + 1
                         kmax = pieces_before(rs.best, margin, D, D_lo, sgl)
         res.nsolve = rs.nsolve
         if verify:
