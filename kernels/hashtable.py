@@ -1,16 +1,16 @@
 """Warp kernels for an open-addressing hash table of int64 key pairs (the Voronoi vertex table).
 
-The table is one int64 array ``slots (H, 4)`` of a power-of-two capacity ``H``: per slot the key
-(hi, lo), its value (``EMPTY`` marks a free slot) and a pad, so that a probe reads one cache line. Slots are probed linearly from
-:func:`key_slot`. The caller keeps the load at most one half, so probes stay short and a free
-slot always exists.
+The table is one int64 array ``table (H, 4)`` of a power-of-two capacity ``H``: per slot the key
+(hi, lo), its value (``EMPTY`` marks a free slot) and a pad, so that a probe reads one cache line.
+Slots are probed linearly from :func:`key_slot`. The caller keeps the load at most one half, so
+probes stay short and a free slot always exists.
 
 The lookup runs as one thread (``dim=1``) over the batch in order: a key met for the first time
 is inserted with a placeholder value ``-(row + 2)`` (``row``: its first row in the batch), which
 later rows of the same key read back. The caller then gives the new keys their ids (in whatever
 order it chooses) and writes them over the placeholders. One thread makes the result independent
-of scheduling; a batch of 10^4 keys takes ~0.3 ms on the CPU, against ~3 ms for the sorted index
-with ``np.insert`` that it replaced.
+of scheduling; 7 x 10^4 keys take ~4 ms on the CPU (a 3dlb build: 14 ms in all, against 56 ms for
+the sorted index grown by ``np.insert`` that it replaced).
 """
 
 from __future__ import annotations

@@ -30,5 +30,5 @@ def test_vertex_table_matches_dict_oracle():
         assert set(np.nonzero(is_new)[0]) == {first[k] for k in new}
         assert table.size == len(ref)
     # the rows hold the first row's data of each key
-    for (quad, r), i in list(ref.items())[:200]:
+    for (quad, _root), i in list(ref.items())[:200]:
         assert tuple(table.quads[i]) == quad

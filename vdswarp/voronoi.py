@@ -827,9 +827,9 @@ class _Builder:
         dr = wp.zeros(2 * m, dtype=wp.float64, device=d)
         kind = wp.zeros(2 * m, dtype=int, device=d)
         if m:
+            tw = wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d)
             _launch(K.locate_far_crossings, 2 * m, [self.grid.struct, self.wc, self.wr, self.wactive, self.rmax,
-                    wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d), self.t_far, tol, P, ok, dr, kind],
-                    d)
+                                                    tw, self.t_far, tol, P, ok, dr, kind], d)
         return P.numpy(), ok.numpy() != 0, dr.numpy(), kind.numpy()
 
     def ellipse_points(self, triples, k):
@@ -839,8 +839,8 @@ class _Builder:
         op = wp.zeros((m, k), dtype=wp.vec3d, device=d)
         ot = wp.zeros((m, k), dtype=wp.float64, device=d)
         if m:
-            wp.launch(K.ellipse_points, m, inputs=[self.wc, self.wr,
-                      wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d)], outputs=[op, ot], device=d)
+            tw = wp.array(triples.astype(np.int32), dtype=wp.vec3i, device=d)
+            wp.launch(K.ellipse_points, m, inputs=[self.wc, self.wr, tw], outputs=[op, ot], device=d)
         return op.numpy(), ot.numpy()
 
     def tangent_sets(self, p, t, tol, kmax):
