@@ -1173,8 +1173,9 @@ def offer_roots(
     return out
 
 
-SOLVED_KEEP = wp.constant(16)
-VecSolved = wp.types.vector(length=16, dtype=wp.int32)
+_SOLVED_N = 16
+SOLVED_KEEP = wp.constant(_SOLVED_N)  # balls a trace remembers as solved (:func:`trace_edge`)
+VecSolved = wp.types.vector(length=_SOLVED_N, dtype=wp.int32)
 
 
 @wp.func

@@ -1361,7 +1361,7 @@ def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, 
     returned: small balls on a big one whose cells meet only at infinity (edges infinite at both
     ends, in a part of the far graph that no traced edge reaches; the far pass walks it).
     ``checked``: a list of the triple keys tried so far (updated). Where no ball qualifies (the
-    proteins, a bed of balls) this costs one pass over the vertex table.
+    protein sets) this costs one pass over the vertex table.
     """
     n = b.n
     found = []
@@ -1440,7 +1440,7 @@ def _nearest_by_gap(b: _Builder, ids: np.ndarray, k: int) -> np.ndarray:
         return np.zeros((0, 2), dtype=np.int64)
     k = min(k, len(act) - 1)
     out = []
-    step = max(1, 4_000_000 // len(act))
+    step = max(1, 1_000_000 // len(act))  # gaps a chunk: ~24 MB of differences
     for s in range(0, len(ids), step):
         ii = ids[s:s + step]
         g = np.linalg.norm(b.c[ii][:, None] - b.c[act][None], axis=2) - b.r[ii][:, None] - b.r[act][None]
