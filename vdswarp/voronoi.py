@@ -1395,8 +1395,10 @@ def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, 
         rep = cnt - (np.arange(len(x)) - off) - 1  # later rows of the group
         i = np.repeat(np.arange(len(x)), rep)
         j = i + 1 + (np.arange(len(i)) - np.repeat(np.cumsum(rep) - rep, rep))
-        cand = np.sort(np.column_stack([x[i], y[i], y[j]]), axis=1)
-        ck = np.unique(_triple_key(cand, n))
+        # the triple's key (as _triple_key) of its sorted balls: x and y[i] < y[j] in some order
+        a0, a2 = np.minimum(x[i], y[i]), np.maximum(x[i], y[j])
+        a1 = x[i] + y[i] + y[j] - a0 - a2
+        ck = _unique_sorted((a0 * n + a1) * n + a2)
         # not a triple with a vertex, a known edge, or one tried before
         have = [_triple_key(rows[:, [a for a in range(4) if a != s]], n) for s in range(4)]
         have += [_triple_key(t, n) for t in tris] + checked
