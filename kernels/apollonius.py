@@ -1179,8 +1179,14 @@ VecSolved = wp.types.vector(length=_SOLVED_N, dtype=wp.int32)
 
 
 @wp.func
-def was_solved(solved: VecSolved, count: int, e: int) -> bool:
-    """Is ball e among the first ``count`` entries of ``solved``?"""
+def was_solved(solved: VecSolved, count: int, e: int, best_e: int) -> bool:
+    """Has a trace solved ball e in an earlier segment: the ball of its best root so far
+    (``best_e``), or one of the first ``count`` entries of ``solved``? Its roots are kept already
+    (re-offering changes nothing, except that the best ball's root became its own second best
+    at distance 0 and flagged the vertex degenerate -- 10 % of a 3dlb build's vertices, each then
+    checked for merges and for a hull of tangent balls)."""
+    if e == best_e:
+        return True
     for k in range(count):
         if solved[k] == e:
             return True
@@ -1188,16 +1194,11 @@ def was_solved(solved: VecSolved, count: int, e: int) -> bool:
 
 
 @wp.func
-def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end: int, best_e: int,
+def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end: int,
                active: wp.array(dtype=int)) -> bool:
-    """Ball e is a candidate of the trace of (a, b, c): none of them, not ``best_e`` (the ball of
-    the best root so far: solved, both its roots kept; solved again in a later segment, its root
-    became the second best as well, at distance 0, and flagged the vertex degenerate -- 10 % of
-    a 3dlb build's vertices, each then checked for merges and for a hull of tangent balls),
-    active, and (verifying an expected end) neither the start's left-out ball nor the end's."""
+    """Ball e is a candidate of the trace of (a, b, c): none of them, active, and (verifying an
+    expected end) neither the start's left-out ball nor the end's."""
     if e == a or e == b or e == c:
-        return False
-    if e == best_e:
         return False
     if verify:
         if e == excl or e == skip_end:
@@ -1499,14 +1500,14 @@ def trace_edge(
                         if not in_ball(SU, E, re):
                             continue
                         e = g.cell_balls[q]
-                        if not other_ball(e, a, b, c, verify, excl, skip_end, rs.e, active):
+                        if not other_ball(e, a, b, c, verify, excl, skip_end, active):
                             continue
                         if not arc_candidate(E, re, A, B, C, ra, rb, rc, tcap, S0, S1, S2, S3,
                                              big0, big1, big2, big3, M0, M1, M2, M3, D0, D1, D2, D3,
                                              wp.min(kmax, 3)):
                             continue
-                        if _it > 0:
-                            if was_solved(solved, nsolved, e):
+                        if _it > 0:  # (a scan meets each ball once: in the first segment none is solved)
+                            if was_solved(solved, nsolved, e, rs.e):
                                 continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
                         if nsolved < SOLVED_KEEP:
@@ -1600,7 +1601,7 @@ def trace_edge(
                             if not in_ball(SU, E, re):
                                 continue
                         e = g.cell_balls[q]
-                        if not other_ball(e, a, b, c, verify, excl, skip_end, rs.e, active):
+                        if not other_ball(e, a, b, c, verify, excl, skip_end, active):
                             continue
                         cand = False
                         if in_arc and in_ball(SU, E, re):
@@ -1619,8 +1620,8 @@ def trace_edge(
                                 cand = far_form_in(MT, E, re, A, ra)
                         if not cand:
                             continue
-                        if _it > 0:
-                            if was_solved(solved, nsolved, e):
+                        if _it > 0:  # (a scan meets each ball once: in the first segment none is solved)
+                            if was_solved(solved, nsolved, e, rs.e):
                                 continue
                         rs = offer_roots(rs, tri, A, ra, E, re, e, rmin3, excl, s0, dir, sc, eps_s, t_far)
                         if nsolved < SOLVED_KEEP:
