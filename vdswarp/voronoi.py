@@ -2087,20 +2087,16 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         else:
             er[:, 3], er[:, 4], er[:, 5] = lo, hi, dr  # er is a fresh array: reuse it as the edge rows
             ek = er if nondeg.all() else er[nondeg]
-            if len(ek) and n < 2_000_000:
-                # ordered and deduplicated (by triple and ends) in one gather of the rows
+            if len(ek):
+                # ordered and deduplicated (by triple and ends) with one gather of the rows: the
+                # five key columns are compared in order one by one
                 o = _edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)
-                tk = ((ek[:, 0] * n + ek[:, 1]) * n + ek[:, 2])[o]
-                a, z = ek[o, 3], ek[o, 4]
                 first = np.ones(len(ek), dtype=bool)
-                first[1:] = (tk[1:] != tk[:-1]) | (a[1:] != a[:-1]) | (z[1:] != z[:-1])
+                first[1:] = False
+                for k in range(5):
+                    col = ek[o, k]
+                    first[1:] |= col[1:] != col[:-1]
                 ek = ek[o[first]]
-            elif len(ek):
-                ek = ek[_edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)]
-                first = np.ones(len(ek), dtype=bool)
-                first[1:] = (ek[1:, :5] != ek[:-1, :5]).any(axis=1)
-                if not first.all():
-                    ek = ek[first]
             else:
                 ek = np.zeros((0, 6), dtype=np.int64)
             edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
