@@ -28,19 +28,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from oracle import closed_edges_by_sampling, faces_by_sampling  # noqa: E402
-from test_voronoi import _groove_set  # noqa: E402
+from test_voronoi import _groove_set, _satellite_set  # noqa: E402
 
 from vdswarp import voronoi  # noqa: E402
-
-
-def _satellites(rng):
-    k = int(rng.integers(4, 14))
-    u = rng.normal(size=(k, 3))
-    u /= np.linalg.norm(u, axis=1)[:, None]
-    u[k // 2:] = u[0] + 0.2 * rng.normal(size=(k - k // 2, 3))
-    u /= np.linalg.norm(u, axis=1)[:, None]
-    c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
-    return c, np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
 
 
 def _random(rng):
@@ -73,7 +63,7 @@ def _near_hidden(rng):
     return c, np.concatenate([np.full(m, 1.2), rng.uniform(0.05, 0.3, k)])
 
 
-KINDS = {"random": _random, "groove": _groove_set, "satellites": _satellites, "row": _row,
+KINDS = {"random": _random, "groove": _groove_set, "satellites": _satellite_set, "row": _row,
          "ratio20": _ratio20, "near_hidden": _near_hidden}
 
 

@@ -1114,7 +1114,8 @@ def _groove_with_caps(rng):
     k = np.array([rng.normal(0, 0.02), 0.5 + rng.normal(0, 0.05), rng.normal(0, 0.05)])
     rk = rng.uniform(0.12, 0.2)
     m = int(rng.integers(2, 5))
-    dirs = np.column_stack([-np.abs(rng.uniform(0.5, 0.95, m)), rng.normal(0, 0.4, m), rng.normal(0, 0.4, m)])
+    x = -np.abs(rng.uniform(0.5, 0.95, m))
+    dirs = np.column_stack([x, rng.normal(0, 0.4, m), rng.normal(0, 0.4, m)])
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     tiny = k + dirs * rk * rng.uniform(0.95, 1.15, (m, 1))
     rt = rng.uniform(0.005, 0.03, m)
@@ -1143,6 +1144,17 @@ def test_loop_of_balls_that_all_have_vertices():
         assert sorted(map(tuple, d.closed_edges.tolist())) == want
 
 
+def _satellite_set(rng):
+    """Small balls on the surface of a big one, half of them clustered round the first."""
+    k = int(rng.integers(4, 14))
+    u = rng.normal(size=(k, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    u[k // 2:] = u[0] + 0.2 * rng.normal(size=(k - k // 2, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
+    return c, np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
+
+
 def test_faces_of_satellites_match_sampling_oracle():
     # small balls on the surface of a big one, some clustered: their cells are cones that meet
     # only far out (edges infinite at both ends, with no vertex anywhere near), in parts of the
@@ -1152,13 +1164,7 @@ def test_faces_of_satellites_match_sampling_oracle():
 
     rng = np.random.default_rng(11)
     for _ in range(30):
-        k = int(rng.integers(4, 14))
-        u = rng.normal(size=(k, 3))
-        u /= np.linalg.norm(u, axis=1)[:, None]
-        u[k // 2:] = u[0] + 0.2 * rng.normal(size=(k - k // 2, 3))
-        u /= np.linalg.norm(u, axis=1)[:, None]
-        c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
-        r = np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
+        c, r = _satellite_set(rng)
         d = voronoi.build(c, r)
         want = set(faces_by_sampling(c, r, nrho=60, nphi=48))
         assert want <= set(map(tuple, d.faces.tolist()))
