@@ -91,7 +91,11 @@ class BallGrid:
     nsx = ceil(nx / 2)). The distance from a point to a cell's ball box bounds the distance to each of
     its balls from below (|P - c_x| - r_x >= that distance), without the radius slack of the
     centre box: used where that slack is the whole signal (the walk at infinity under a flat bed).
-    """
+
+    ``flat_lo[a]`` / ``flat_hi[a]``: where many balls touch one plane normal to axis a on the low
+    (high) side of the set -- a bed resting on a floor or against a wall -- that plane's
+    coordinate, else -inf (+inf). Only a cost hint for the tracing (an edge climbing past that
+    plane with nothing met is tested for its tail to infinity at once, :func:`trace_edge`)."""
 
     lower: wp.vec3d
     h: wp.float64
@@ -109,6 +113,8 @@ class BallGrid:
     block_hi: wp.array(dtype=wp.vec3d)
     sub_lo: wp.array(dtype=wp.vec3d)
     sub_hi: wp.array(dtype=wp.vec3d)
+    flat_lo: wp.vec3d
+    flat_hi: wp.vec3d
 
 
 @wp.func
@@ -1207,6 +1213,16 @@ def other_ball(e: int, a: int, b: int, c: int, verify: bool, excl: int, skip_end
 
 
 @wp.func
+def flat_side(g: BallGrid, p: wp.vec3d, t: wp.float64) -> int:
+    """1 if p lies beyond a flat face of the set (``BallGrid.flat_lo/flat_hi``) by more than t / 2."""
+    h = wp.float64(0.5) * t
+    for ax in range(3):
+        if p[ax] < g.flat_lo[ax] - h or p[ax] > g.flat_hi[ax] + h:
+            return 1
+    return 0
+
+
+@wp.func
 def trace_edge(
     g: BallGrid,
     centers: wp.array(dtype=wp.vec3d),
@@ -1674,12 +1690,21 @@ def trace_edge(
                 return res  # a full turn met nothing: closed edge
             D = wp.min(full, D * two)
         else:
-            grow = two
+            # with nothing met, the certified length grows by 1.75 (2.0 solved 2-4 % more: the
+            # next ball is usually near) + r_guess
+            grow = wp.float64(1.75)
             if t_lo > big_r and dir * mu_lo > zero:
                 grow = GROW_UP  # climbing a big open arc with nothing met
             D = descent_cap(tri, s0, dir, D_lo, t_lo, D * grow + r_guess, big_r)
             t_next = trisector_t_at(tri, s0 + dir * D)
             up = dir * trisector_mu_at(tri, s0 + dir * D) > zero
+            if t_next > big_r and up and early_tail == 0:
+                # a big sphere past a flat face of the set (a bed on a floor, against a wall), by
+                # half its radius, with nothing met: the edge goes to infinity under the bed
+                # (2715 of a landing bed's 3824 unbounded edges start from small vertices and
+                # took ~6 segments each): the tail test at once. On sets with no flat face
+                # (random, proteins) the same test on every big sphere past the box cost +11 %
+                early_tail = flat_side(g, trisector_point(tri, t_next, trisector_mu_at(tri, s0 + dir * D)), t_next)
             if (t_next > t_tail or early_tail != 0) and up and tri.alpha > wp.float64(1.0e-6):
                 tail = True  # the wedge covers the rest of the arc (roots past t_far are dropped)
             elif t_next > t_far and up:

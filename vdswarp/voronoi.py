@@ -250,6 +250,31 @@ def _gap_grid(rel: np.ndarray, ext: np.ndarray, n: int, h: float):
     return h, bounds, n_occ * h**3, ijk
 
 
+#: balls that must touch one plane (to 1e-6 x the largest radius) for a face of the set to be flat
+_FLAT_MIN = 8
+
+
+def _flat_faces(centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Planes normal to x, y, z that at least ``_FLAT_MIN`` balls touch from above (``lo``) or
+    below (``hi``) on the low or high side of the set -- a bed on a floor, balls against a wall
+    -- else -inf / +inf: :class:`~vdswarp.kernels.apollonius.BallGrid`'s cost hint."""
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    if len(radii) < _FLAT_MIN:
+        return lo, hi
+    tol = 1.0e-6 * float(radii.max())
+    for a in range(3):
+        low = centers[:, a] - radii
+        m = float(low.min())
+        if np.count_nonzero(low <= m + tol) >= _FLAT_MIN:
+            lo[a] = m
+        high = centers[:, a] + radii
+        m = float(high.max())
+        if np.count_nonzero(high >= m - tol) >= _FLAT_MIN:
+            hi[a] = m
+    return lo, hi
+
+
 def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     n = len(centers)
     lo_all, hi_all = centers.min(axis=0), centers.max(axis=0)
@@ -297,6 +322,7 @@ def _make_grid(centers: np.ndarray, radii: np.ndarray, device: str) -> _Grid:
     boxes = _ball_boxes(centers, radii, cell, order, counts, dims)
     g.cell_lo, g.cell_hi, g.block_lo, g.block_hi, g.sub_lo, g.sub_hi = (
         wp.array(x, dtype=wp.vec3d, device=device) for x in boxes)
+    g.flat_lo, g.flat_hi = (wp.vec3d(*x) for x in _flat_faces(centers, radii))
     # the extent of all balls, stray ones too (the far radius; ``ext`` where the grid spans all)
     r_all = float(np.linalg.norm(np.maximum(hi_all - lo_all, ext))) + 2.0 * float(radii.max())
     arrays = (a_start, a_balls, a_spheres, g.cell_lo, g.cell_hi, g.block_lo, g.block_hi, g.sub_lo, g.sub_hi,
