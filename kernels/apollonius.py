@@ -2211,8 +2211,10 @@ def trace_from(
     out_t: wp.array(dtype=wp.float64),
     out_flags: wp.array(dtype=int),
     out_work: wp.array(dtype=wp.vec2i),
+    base: int,
 ):
-    """Trace the edge ``triples[i]`` from the tangent sphere (start_p, start_t) to the next vertex.
+    """Trace the edge ``triples[i]`` (i = ``base`` + the thread id: a part of the items, launched
+    without array views) from the tangent sphere (start_p, start_t) to the next vertex.
 
     Direction: away from ball ``excl[i]`` (the fourth ball of the start vertex) when it is >= 0,
     else ``dir_in[i]`` (+1 or -1 along the curve parameter). ``hint_p/hint_t[i]``: the sphere
@@ -2225,7 +2227,7 @@ def trace_from(
     arc that reached the far radius (an unbounded end, as on an open branch), 64 the expected end
     confirmed (out_p, out_t are the hint's).
     """
-    i = wp.tid()
+    i = wp.tid() + base
     tr3 = triples[i]
     a = tr3[0]
     b = tr3[1]
@@ -2443,14 +2445,16 @@ def canonicalize_vertices(
     root_out: wp.array(dtype=int),
     p_out: wp.array(dtype=wp.vec3d),
     t_out: wp.array(dtype=wp.float64),
+    base: int,
 ):
-    """Sort each quadruple and recompute its tangent sphere from one canonical system, so that a
+    """Sort each quadruple (i = ``base`` + the thread id) and recompute its tangent sphere from
+    one canonical system, so that a
     vertex found along different edges has bitwise-identical coordinates; root_out is 0 for the
     root of smaller t (equal t to 1e-9: lower along ROOT_AXIS) of the canonical system, else 1
     (-1: none). The root
     nearest the given sphere is taken, and only within ``jump_tol`` x (scale + |t|) of it: a polish
     (1e-6) for traced vertices, a re-solve (larger) for the vertices of moved balls."""
-    i = wp.tid()
+    i = wp.tid() + base
     q = sort4(quads[i])
     quads_out[i] = q
     p = p_in[i]

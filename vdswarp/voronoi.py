@@ -707,12 +707,18 @@ def _map_parts(run, m: int, threads: int, split_min: int = _SPLIT_MIN, per_worke
 
 
 def _launch_parts(kernel, m: int, inputs: list, sliced: tuple, device, threads: int,
-                  split_min: int = _SPLIT_MIN, per_worker: int = 4):
+                  split_min: int = _SPLIT_MIN, per_worker: int = 4, base: int | None = None):
     """Launch ``kernel`` over m items split in parts (see :func:`_map_parts`); ``inputs[k]`` for k
-    in ``sliced`` are per-item arrays (indexed by the thread id), given to each part as views."""
+    in ``sliced`` are per-item arrays (indexed by the thread id), given to each part as views.
+    ``base``: the index in ``inputs`` of the kernel's item offset (item = offset + thread id);
+    then each part gets its first item there and the whole arrays, no views (a view of a Warp
+    array costs ~6 us in Python, under the GIL: 13 of them per part of a trace launch)."""
 
     def run(sl):
-        if sl.start == 0 and sl.stop == m:
+        if base is not None:
+            args = list(inputs)
+            args[base] = sl.start
+        elif sl.start == 0 and sl.stop == m:
             args = inputs  # one part: no views (under cProfile ~8% of a 400-ball build)
         else:
             args = [a[sl.start:sl.stop] if k in sliced else a for k, a in enumerate(inputs)]
@@ -805,9 +811,8 @@ class _Builder:
             wp.array(hint_p, dtype=wp.vec3d, device=d),
             wp.array(hint_t, dtype=wp.float64, device=d),
             wp.array(verify_end.astype(np.int32), dtype=int, device=d),
-        ] + outs
-        per_item = (6, 7, 8, 9, 10, 12, 13, 14, 15, 16, 17, 18, 19)
-        _launch_parts(K.trace_from, m, inputs, per_item, d, self.threads, split_min=128)
+        ] + outs + [0]
+        _launch_parts(K.trace_from, m, inputs, (), d, self.threads, split_min=128, base=len(inputs) - 1)
         e, pp, tt, f, w = (o.numpy() for o in outs)
         self.work["solves"] = self.work.get("solves", 0) + int(w[:, 0].sum())
         self.work["traces"] = self.work.get("traces", 0) + m
@@ -824,8 +829,8 @@ class _Builder:
                 wp.zeros(m, dtype=wp.vec3d, device=d), wp.zeros(m, dtype=wp.float64, device=d)]
         inputs = [self.wc, self.wr, wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
                   wp.array(p, dtype=wp.vec3d, device=d), wp.array(t, dtype=wp.float64, device=d),
-                  float(jump_tol)] + outs
-        _launch_parts(K.canonicalize_vertices, m, inputs, (2, 3, 4, 6, 7, 8, 9), d, self.threads, per_worker=1)
+                  float(jump_tol)] + outs + [0]
+        _launch_parts(K.canonicalize_vertices, m, inputs, (), d, self.threads, per_worker=1, base=len(inputs) - 1)
         qo, ro, po, to = (o.numpy() for o in outs)
         return qo.astype(np.int64), ro.astype(np.int64), po, to
 
