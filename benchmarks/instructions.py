@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+BALLS = ROOT.parent / "shared" / "data" / "balls" / "voronotalt_3dlb.xyzr"
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
@@ -73,9 +74,9 @@ def _decode(x, mod):
 
 def record(args, path: Path) -> int:
     """Record the launches (inputs and the installed module's outputs) to ``path``."""
+    import replay_kernel as rk
     import warp as wp
 
-    import replay_kernel as rk
     from vdswarp import voronoi
     from vdswarp._cmd_voronoi import random_balls
     from vdswarp.io import read_balls
@@ -102,9 +103,9 @@ def record(args, path: Path) -> int:
 
 def replay(path: Path, kernel: str, variants: list[str]) -> None:
     """Under callgrind: replay the recorded launches per module, one dump each."""
+    import replay_kernel as rk
     import warp as wp
 
-    import replay_kernel as rk
     from vdswarp import voronoi
 
     with open(path, "rb") as f:
@@ -128,7 +129,7 @@ def replay(path: Path, kernel: str, variants: list[str]) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("variants", nargs="*", help="copies of kernels/apollonius.py with a change")
-    ap.add_argument("--balls", default=str(ROOT.parent / "shared" / "data" / "balls" / "voronotalt_3dlb.xyzr"),
+    ap.add_argument("--balls", default=str(BALLS),
                     help="an XYZR or .npz file, or random:N (default: 3dlb)")
     ap.add_argument("--kernel", default="trace_from")
     ap.add_argument("--move", type=float, default=0.0, help="record the update after moves of up to this x r")
@@ -145,9 +146,8 @@ def main(argv=None) -> int:
         if not record(a, rec):
             print(f"no launch of {a.kernel} in that run", file=sys.stderr)
             return 1
-        import warp as wp
-
         import replay_kernel as rk
+        import warp as wp
 
         for v in a.variants:  # compiled here (into Warp's kernel cache), not under valgrind
             wp.load_module(rk.load_variant(v), device="cpu")

@@ -1704,7 +1704,8 @@ def trace_edge(
                 # (2715 of a landing bed's 3824 unbounded edges start from small vertices and
                 # took ~6 segments each): the tail test at once. On sets with no flat face
                 # (random, proteins) the same test on every big sphere past the box cost +11 %
-                early_tail = flat_side(g, trisector_point(tri, t_next, trisector_mu_at(tri, s0 + dir * D)), t_next)
+                p_next = trisector_point(tri, t_next, trisector_mu_at(tri, s0 + dir * D))
+                early_tail = flat_side(g, p_next, t_next)
             if (t_next > t_tail or early_tail != 0) and up and tri.alpha > wp.float64(1.0e-6):
                 tail = True  # the wedge covers the rest of the arc (roots past t_far are dropped)
             elif t_next > t_far and up:

@@ -830,7 +830,8 @@ class _Builder:
         inputs = [self.wc, self.wr, wp.array(quads.astype(np.int32), dtype=wp.vec4i, device=d),
                   wp.array(p, dtype=wp.vec3d, device=d), wp.array(t, dtype=wp.float64, device=d),
                   float(jump_tol)] + outs + [0]
-        _launch_parts(K.canonicalize_vertices, m, inputs, (), d, self.threads, per_worker=1, base=len(inputs) - 1)
+        _launch_parts(K.canonicalize_vertices, m, inputs, (), d, self.threads, per_worker=1,
+                      base=len(inputs) - 1)
         qo, ro, po, to = (o.numpy() for o in outs)
         return qo.astype(np.int64), ro.astype(np.int64), po, to
 
