@@ -1517,3 +1517,22 @@ def test_insert_into_two_radius_lattices_equals_build():
         bad += not all(np.array_equal(getattr(d, k), getattr(b, k))
                        for k in ("vertex_balls", "edge_balls", "edge_vertices", "closed_edges", "faces"))
     assert bad == 0
+
+
+def test_flat_faces_find_a_floor_and_walls_only_where_balls_touch_one_plane():
+    # the trace's cost hint (BallGrid.flat_lo/flat_hi): a bed on the floor z = 0 and against the
+    # wall x = 1 has those two faces flat; a random set, and a bed lifted off by one ball, none
+    rng = np.random.default_rng(3)
+    r = rng.uniform(0.02, 0.04, 60)
+    c = rng.uniform(0.0, 1.0, (60, 3))
+    lo, hi = voronoi._flat_faces(c, r)
+    assert np.isneginf(lo).all() and np.isposinf(hi).all()
+    c[:30, 2] = r[:30]  # resting on z = 0
+    c[30:45, 0] = 1.0 - r[30:45]  # touching x = 1
+    lo, hi = voronoi._flat_faces(c, r)
+    assert lo[2] == pytest.approx(0.0, abs=1e-15) and np.isneginf(lo[:2]).all()
+    assert hi[0] == pytest.approx(1.0) and np.isposinf(hi[1:]).all()
+    c[:30, 2] += rng.uniform(0.0, 0.01, 30)  # only a few still touch z = 0
+    c[:30, 2][:5] = r[:30][:5]
+    lo, _ = voronoi._flat_faces(c, r)
+    assert np.isneginf(lo[2])

@@ -32,7 +32,9 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    2 x 2 system of the trisector conic and the fourth ball's plane (a fourth centre nearly in the
    plane of three makes the closed-form root lose half its digits); a root whose tangency residual
    still exceeds 1e-7 of the triple's scale (a near-singular system) is discarded rather than
-   traced.
+   traced. Where eight or more balls touch one axis plane on a side of the set (a bed on a
+   floor, :func:`_flat_faces`), an edge whose big sphere climbs past that plane with nothing met
+   takes the tail test at once (a cost hint: a landing bed's traces -14 % instructions).
 5. The walk at infinity: edges that reach the far radius T (below) cross the far sphere, and the
    crossings (spheres of radius T tangent to three balls) joined by arcs (tangent to two) form a
    graph on the boundary of the union of the balls inflated by T. It is walked from the
