@@ -7,8 +7,12 @@ repeatable: this script records the launches of ``--kernel`` during one one-thre
 ``vdswarp.kernels.apollonius`` and with each VARIANT (a copy of ``kernels/apollonius.py`` with a
 change), counting only the replays (``callgrind_control`` toggles the instrumentation), and prints
 one count per module. Outputs are compared with ``benchmarks/replay_kernel.py`` (same variants).
-Counts are a proxy for time: they miss cache and memory stalls, but for these compute-bound
-kernels they tracked the interleaved replays wherever those could resolve a difference.
+Counts are a proxy for time, not time: they miss cache and memory stalls and branch
+mispredictions. Confirm a gain with interleaved replays (``replay_kernel.py``): a per-ball box
+test before the corner tests of ``hull_clear`` cut an update's trace instructions by 9.4 % and
+made its replay 12-20 % slower (six data-dependent branches a ball, against four branch-light
+corner forms), and the 1.75 growth's -2.5 % on 3dlb did not show in its replays (0.403 against
+0.402 s); the flat-face change's -14 % on a landing bed did (0.51 -> 0.45 s).
 
     python benchmarks/instructions.py /tmp/variant.py                         # 3dlb, trace_from
     python benchmarks/instructions.py --balls random:10000 --subset unbounded /tmp/variant.py
