@@ -1690,8 +1690,8 @@ def trace_edge(
                 return res  # a full turn met nothing: closed edge
             D = wp.min(full, D * two)
         else:
-            # with nothing met, the certified length grows by 1.75 (2.0 solved 2-4 % more: the
-            # next ball is usually near) + r_guess
+            # with nothing met, the certified length grows by 1.75 + r_guess (2.0: 2-4 % more
+            # instructions on the protein, random and bed sets; benchmarks/instructions.py)
             grow = wp.float64(1.75)
             if t_lo > big_r and dir * mu_lo > zero:
                 grow = GROW_UP  # climbing a big open arc with nothing met
@@ -1702,8 +1702,8 @@ def trace_edge(
                 # a big sphere past a flat face of the set (a bed on a floor, against a wall), by
                 # half its radius, with nothing met: the edge goes to infinity under the bed
                 # (2715 of a landing bed's 3824 unbounded edges start from small vertices and
-                # took ~6 segments each): the tail test at once. On sets with no flat face
-                # (random, proteins) the same test on every big sphere past the box cost +11 %
+                # took ~6 segments each): the tail test at once. The same test on every big
+                # sphere past the box of the set cost random and protein sets +6-11 % instructions
                 p_next = trisector_point(tri, t_next, trisector_mu_at(tri, s0 + dir * D))
                 early_tail = flat_side(g, p_next, t_next)
             if (t_next > t_tail or early_tail != 0) and up and tri.alpha > wp.float64(1.0e-6):

@@ -1521,7 +1521,7 @@ def test_insert_into_two_radius_lattices_equals_build():
 
 def test_flat_faces_find_a_floor_and_walls_only_where_balls_touch_one_plane():
     # the trace's cost hint (BallGrid.flat_lo/flat_hi): a bed on the floor z = 0 and against the
-    # wall x = 1 has those two faces flat; a random set, and a bed lifted off by one ball, none
+    # wall x = 1 has those two faces flat; a random set none, nor a floor that five balls touch
     rng = np.random.default_rng(3)
     r = rng.uniform(0.02, 0.04, 60)
     c = rng.uniform(0.0, 1.0, (60, 3))
