@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from ballsets import groove_set, satellite_set  # noqa: E402
 from oracle import closed_edges_by_sampling, faces_by_sampling  # noqa: E402
-from test_voronoi import _groove_set, _satellite_set  # noqa: E402
 
 from vdswarp import voronoi  # noqa: E402
 
@@ -63,7 +63,7 @@ def _near_hidden(rng):
     return c, np.concatenate([np.full(m, 1.2), rng.uniform(0.05, 0.3, k)])
 
 
-KINDS = {"random": _random, "groove": _groove_set, "satellites": _satellite_set, "row": _row,
+KINDS = {"random": _random, "groove": groove_set, "satellites": satellite_set, "row": _row,
          "ratio20": _ratio20, "near_hidden": _near_hidden}
 
 

@@ -6,7 +6,7 @@ The same kernels build the diagram on ``cuda:0`` and on the CPU; the topology mu
 ``update`` after a small motion must equal a CPU ``build`` of the moved set. Prints one line per
 case and exits 1 on any difference.
 
-    python3 benchmarks/gpu_check.py  # random 2k, 10k, a jittered lattice, 3k + 2 stray balls, 2 clusters, GFP
+    python3 benchmarks/gpu_check.py  # random 2k, 10k, a jittered lattice, 3k + 2 stray balls, 2 clusters, loops, GFP
 """
 
 from __future__ import annotations
@@ -19,6 +19,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from ballsets import groove_set, satellite_set  # noqa: E402
 
 from vdswarp import voronoi  # noqa: E402
 from vdswarp._cmd_voronoi import random_balls  # noqa: E402
@@ -47,25 +50,13 @@ def cases():
 
 
 def loop_sets():
-    """40 small sets 10 apart on a line (the loop pass, ``_loop_pass``): two large overlapping balls
-    with small ones round the circle where they cut (closed vertex-less edges, two per small
-    ball), and small balls on a big one whose cells meet only far out."""
+    """40 small sets 10 apart on a line (the loop pass, ``_loop_pass``): grooves of two large
+    overlapping balls (closed vertex-less edges, two per small ball) and small balls on a big one
+    whose cells meet only far out (``tests/ballsets.py``)."""
     rng = np.random.default_rng(9)
     cs, rs = [], []
     for s in range(40):
-        if s % 2 == 0:
-            k = int(rng.integers(6, 16))
-            ang = rng.uniform(0, 2 * np.pi, k)
-            rad = rng.uniform(0.3, 0.6, k)
-            c = np.vstack([[-0.9, 0, 0], [0.9, 0, 0],
-                           np.column_stack([rng.normal(0, 0.08, k), rad * np.cos(ang), rad * np.sin(ang)])])
-            r = np.concatenate([[1.0, 1.0], rng.uniform(0.08, 0.2, k)])
-        else:
-            k = int(rng.integers(4, 14))
-            u = rng.normal(size=(k, 3))
-            u /= np.linalg.norm(u, axis=1)[:, None]
-            c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
-            r = np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
+        c, r = (groove_set if s % 2 == 0 else satellite_set)(rng)
         cs.append(c + [10.0 * s, 0.0, 0.0])
         rs.append(r)
     return np.vstack(cs), np.concatenate(rs)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ballsets import groove_set, satellite_set
 from oracle import brute_vertices, hidden_mask
 
 from vdswarp import voronoi
@@ -1065,24 +1066,6 @@ def test_closed_edges_match_sampling_oracle():
     assert total >= 10  # the sets do have closed edges
 
 
-def _groove_set(rng):
-    """Two large overlapping balls, small balls around the circle where they cut (each small one
-    closes loops with both), and tiny balls on the small ones: balls on two or more closed
-    edges, some of them also on vertices."""
-    k = int(rng.integers(6, 16))
-    ang = rng.uniform(0, 2 * np.pi, k)
-    rad = rng.uniform(0.3, 0.6, k)
-    small = np.column_stack([rng.normal(0, 0.08, k), rad * np.cos(ang), rad * np.sin(ang)])
-    rs = rng.uniform(0.08, 0.2, k)
-    m = int(rng.integers(2, 8))
-    host = rng.integers(0, k, m)
-    u = rng.normal(size=(m, 3))
-    u /= np.linalg.norm(u, axis=1)[:, None]
-    tiny = small[host] + u * rs[host, None] * rng.uniform(0.8, 1.2, (m, 1))
-    c = np.vstack([[-0.9, 0, 0], [0.9, 0, 0], small, tiny])
-    return c, np.concatenate([[1.0, 1.0], rs, rng.uniform(0.02, 0.08, m)])
-
-
 def test_closed_edges_in_a_groove_match_sampling_oracle():
     # one seed per ball finds one closed edge of each: a small ball with two loops lost one in
     # ~1% of these sets before the loop pass (_loop_pass); seed 7 of the generator held 4 such
@@ -1091,7 +1074,7 @@ def test_closed_edges_in_a_groove_match_sampling_oracle():
     rng = np.random.default_rng(7)
     total = 0
     for _ in range(60):
-        c, r = _groove_set(rng)
+        c, r = groove_set(rng)
         d = voronoi.build(c, r)
         want = closed_edges_by_sampling(c, r)
         assert sorted(map(tuple, d.closed_edges.tolist())) == want
@@ -1144,17 +1127,6 @@ def test_loop_of_balls_that_all_have_vertices():
         assert sorted(map(tuple, d.closed_edges.tolist())) == want
 
 
-def _satellite_set(rng):
-    """Small balls on the surface of a big one, half of them clustered round the first."""
-    k = int(rng.integers(4, 14))
-    u = rng.normal(size=(k, 3))
-    u /= np.linalg.norm(u, axis=1)[:, None]
-    u[k // 2:] = u[0] + 0.2 * rng.normal(size=(k - k // 2, 3))
-    u /= np.linalg.norm(u, axis=1)[:, None]
-    c = np.vstack([[0, 0, 0], u * rng.uniform(0.9, 1.15, (k, 1))])
-    return c, np.concatenate([[1.0], rng.uniform(0.05, 0.3, k)])
-
-
 def test_faces_of_satellites_match_sampling_oracle():
     # small balls on the surface of a big one, some clustered: their cells are cones that meet
     # only far out (edges infinite at both ends, with no vertex anywhere near), in parts of the
@@ -1164,7 +1136,7 @@ def test_faces_of_satellites_match_sampling_oracle():
 
     rng = np.random.default_rng(11)
     for _ in range(30):
-        c, r = _satellite_set(rng)
+        c, r = satellite_set(rng)
         d = voronoi.build(c, r)
         want = set(faces_by_sampling(c, r, nrho=60, nphi=48))
         assert want <= set(map(tuple, d.faces.tolist()))
