@@ -6,7 +6,7 @@ The same kernels build the diagram on ``cuda:0`` and on the CPU; the topology mu
 ``update`` after a small motion must equal a CPU ``build`` of the moved set. Prints one line per
 case and exits 1 on any difference.
 
-    python3 benchmarks/gpu_check.py  # random 2k, 10k, a jittered lattice, 3k + 2 stray balls, 2 clusters, loops, GFP
+    python3 benchmarks/gpu_check.py  # random 2k, 10k, a lattice, 3k + 2 stray, 2 clusters, loops, GFP
 """
 
 from __future__ import annotations

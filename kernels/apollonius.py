@@ -1696,16 +1696,17 @@ def trace_edge(
             if t_lo > big_r and dir * mu_lo > zero:
                 grow = GROW_UP  # climbing a big open arc with nothing met
             D = descent_cap(tri, s0, dir, D_lo, t_lo, D * grow + r_guess, big_r)
-            t_next = trisector_t_at(tri, s0 + dir * D)
-            up = dir * trisector_mu_at(tri, s0 + dir * D) > zero
+            s_next = s0 + dir * D
+            t_next = trisector_t_at(tri, s_next)
+            mu_next = trisector_mu_at(tri, s_next)
+            up = dir * mu_next > zero
             if t_next > big_r and up and early_tail == 0:
                 # a big sphere past a flat face of the set (a bed on a floor, against a wall), by
                 # half its radius, with nothing met: the edge goes to infinity under the bed
                 # (2715 of a landing bed's 3824 unbounded edges start from small vertices and
                 # took ~6 segments each): the tail test at once. The same test on every big
                 # sphere past the box of the set cost random and protein sets +6-11 % instructions
-                p_next = trisector_point(tri, t_next, trisector_mu_at(tri, s0 + dir * D))
-                early_tail = flat_side(g, p_next, t_next)
+                early_tail = flat_side(g, trisector_point(tri, t_next, mu_next), t_next)
             if (t_next > t_tail or early_tail != 0) and up and tri.alpha > wp.float64(1.0e-6):
                 tail = True  # the wedge covers the rest of the arc (roots past t_far are dropped)
             elif t_next > t_far and up:
@@ -2449,11 +2450,9 @@ def canonicalize_vertices(
     base: int,
 ):
     """Sort each quadruple (i = ``base`` + the thread id) and recompute its tangent sphere from
-    one canonical system, so that a
-    vertex found along different edges has bitwise-identical coordinates; root_out is 0 for the
-    root of smaller t (equal t to 1e-9: lower along ROOT_AXIS) of the canonical system, else 1
-    (-1: none). The root
-    nearest the given sphere is taken, and only within ``jump_tol`` x (scale + |t|) of it: a polish
+    one canonical system, so that a vertex found along different edges has bitwise-identical
+    coordinates; root_out is 0 for the root of smaller t (equal t to 1e-9: lower along ROOT_AXIS)
+    of the canonical system, else 1 (-1: none). The root nearest the given sphere is taken, and only within ``jump_tol`` x (scale + |t|) of it: a polish
     (1e-6) for traced vertices, a re-solve (larger) for the vertices of moved balls."""
     i = wp.tid() + base
     q = sort4(quads[i])
