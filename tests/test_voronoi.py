@@ -1508,3 +1508,17 @@ def test_flat_faces_find_a_floor_and_walls_only_where_balls_touch_one_plane():
     c[:30, 2][:5] = r[:30][:5]
     lo, _ = voronoi._flat_faces(c, r)
     assert np.isneginf(lo[2])
+
+
+def test_flat_face_hint_changes_the_work_not_the_diagram(monkeypatch):
+    # a bed settled on the cup's floor: the floor is a flat face, edges under it take the tail
+    # test early (fewer solves), and the diagram is that of a build without the hint
+    z = np.load(Path(__file__).parent / "data" / "cup_bed_steps_179_180.npz")
+    c, r = z["after"], z["radii"]
+    lo, hi = voronoi._flat_faces(c, r)
+    assert np.isfinite(np.concatenate([lo, hi])).sum() >= 1
+    with_hint = voronoi.build(c, r, threads=1)
+    monkeypatch.setattr(voronoi, "_flat_faces", lambda c, r: (np.full(3, -np.inf), np.full(3, np.inf)))
+    without = voronoi.build(c, r, threads=1)
+    assert with_hint.stats["solves"] != without.stats["solves"]
+    assert_same_diagram(with_hint, without)

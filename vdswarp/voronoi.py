@@ -252,7 +252,8 @@ def _gap_grid(rel: np.ndarray, ext: np.ndarray, n: int, h: float):
     return h, bounds, n_occ * h**3, ijk
 
 
-#: balls that must touch one plane (to 1e-6 x the largest radius) for a face of the set to be flat
+#: balls that must touch one plane (to 1e-6 x the largest radius, plus float32 round-off of the
+#: coordinates: scenes step in float32) for a face of the set to be flat
 _FLAT_MIN = 8
 
 
@@ -264,8 +265,9 @@ def _flat_faces(centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.
     hi = np.full(3, np.inf)
     if len(radii) < _FLAT_MIN:
         return lo, hi
-    tol = 1.0e-6 * float(radii.max())
+    eps32 = 8.0 * float(np.finfo(np.float32).eps)
     for a in range(3):
+        tol = 1.0e-6 * float(radii.max()) + eps32 * float(np.abs(centers[:, a]).max())
         low = centers[:, a] - radii
         m = float(low.min())
         if np.count_nonzero(low <= m + tol) >= _FLAT_MIN:
