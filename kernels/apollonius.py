@@ -2274,10 +2274,12 @@ def trace_from(
     skip_end = int(-1)
     vb = verify_end[i]
     if D_hint > wp.float64(0.0) and vb >= 0 and d >= 0:
-        # the expected end ball must enter there in the direction of travel (strictly)
+        # the expected end ball must enter there in the direction of travel, clearly (a rate of
+        # 1e-6 per unit length: under a base plane two spheres of ~4e4 on one open branch, 2e3
+        # apart, got rates of round-off size, and an arc that is no edge was confirmed)
         pw = hint_p[i]
-        tgw = trisector_tangent(tri, hint_t[i], wp.dot(pw - tri.o, tri.nh))
-        if wp.dot(wp.normalize(pw - centers[vb]) - wp.normalize(pw - A), tgw) * dir < wp.float64(0.0):
+        tgw = wp.normalize(trisector_tangent(tri, hint_t[i], wp.dot(pw - tri.o, tri.nh)))
+        if wp.dot(wp.normalize(pw - centers[vb]) - wp.normalize(pw - A), tgw) * dir < -wp.float64(1.0e-6):
             skip_end = vb
     res = TraceResult()
     res.e = -1

@@ -68,3 +68,104 @@ def lookup_or_insert_keys(
                     done = 1
             if done == 0:
                 s = (s + wp.int64(1)) & mask
+
+
+# -- the triples of the vertices: which known vertex shares an edge's triple -------------------
+#
+# A second table, of int64 pairs (H, 2): per slot the triple's key (a n + b) n + c (a < b < c,
+# n balls: below 2^21 balls it fits; EMPTY marks a free slot) and the codes 4 * row + slot of the
+# first two vertices holding it, packed as (code1 + 1) | (code2 + 1) << 32 (0 in the high half:
+# no second; MANY: three or more). 16 bytes a slot: a 3dlb build's table is 4 MB.
+
+#: the high half of a triple's codes once three or more vertices hold it
+MANY = wp.constant(wp.int64(0x7FFFFFFF))
+
+
+@wp.func
+def triple_slot(table: wp.array2d(dtype=wp.int64), mask: wp.int64, key: wp.int64) -> wp.int64:
+    """The slot of ``key`` in a triple table, or the free slot where it would go."""
+    s = key_slot(key, wp.int64(0), mask)
+    while table[s, 0] != EMPTY:
+        if table[s, 0] == key:
+            return s
+        s = (s + wp.int64(1)) & mask
+    return s
+
+
+@wp.func
+def quad_triple(q0: wp.int64, q1: wp.int64, q2: wp.int64, q3: wp.int64, s: int, n: wp.int64) -> wp.int64:
+    """Key of the sorted quadruple's triple that leaves out entry ``s``."""
+    a = q0
+    b = q1
+    c = q2
+    if s == 0:
+        a = q1
+        b = q2
+        c = q3
+    elif s == 1:
+        b = q2
+        c = q3
+    elif s == 2:
+        c = q3
+    return (a * n + b) * n + c
+
+
+@wp.kernel
+def insert_triples(
+    quads: wp.array2d(dtype=wp.int64),
+    first: int,
+    count: int,
+    n: wp.int64,
+    table: wp.array2d(dtype=wp.int64),
+    mask: wp.int64,
+    keys: wp.array(dtype=wp.int64),
+):
+    """Insert the four triples of the vertices ``first .. first + count - 1`` (rows of sorted
+    quadruples) in order; ``keys[0]`` counts the keys in the table. Launch with ``dim=1``."""
+    lo32 = wp.int64(0xFFFFFFFF)
+    for v in range(first, first + count):
+        for s in range(4):
+            key = quad_triple(quads[v, 0], quads[v, 1], quads[v, 2], quads[v, 3], s, n)
+            slot = triple_slot(table, mask, key)
+            code = wp.int64(4 * v + s + 1)
+            if table[slot, 0] == EMPTY:
+                table[slot, 0] = key
+                table[slot, 1] = code
+                keys[0] = keys[0] + wp.int64(1)
+            else:
+                packed = table[slot, 1]
+                if (packed >> wp.int64(32)) == wp.int64(0):
+                    table[slot, 1] = (packed & lo32) | (code << wp.int64(32))
+                else:
+                    table[slot, 1] = (packed & lo32) | (MANY << wp.int64(32))
+
+
+@wp.kernel
+def find_other_ends(
+    quads: wp.array2d(dtype=wp.int64),
+    rows: wp.array(dtype=wp.int64),
+    slots: wp.array(dtype=wp.int64),
+    n: wp.int64,
+    table: wp.array2d(dtype=wp.int64),
+    mask: wp.int64,
+    other: wp.array(dtype=wp.int64),
+):
+    """For the half-edge (vertex ``rows[i]``, the triple leaving out its entry ``slots[i]``): the
+    code 4 * row + slot of the one other vertex that holds the triple, -1 when none or more than
+    one do."""
+    i = wp.tid()
+    v = rows[i]
+    key = quad_triple(quads[v, 0], quads[v, 1], quads[v, 2], quads[v, 3], int(slots[i]), n)
+    s = triple_slot(table, mask, key)
+    other[i] = wp.int64(-1)
+    if table[s, 0] == EMPTY:
+        return
+    packed = table[s, 1]
+    c1 = (packed & wp.int64(0xFFFFFFFF)) - wp.int64(1)
+    c2 = (packed >> wp.int64(32)) - wp.int64(1)
+    if c2 == MANY - wp.int64(1):
+        return
+    if c1 / wp.int64(4) == v:
+        c1 = c2
+    if c1 >= wp.int64(0) and c1 / wp.int64(4) != v:
+        other[i] = c1

@@ -582,6 +582,10 @@ def _vertex_key_order(hi: np.ndarray, lo: np.ndarray, n: int) -> np.ndarray:
     return _key_order(hi, lo, 2 * max(n, 1) ** 2)
 
 
+#: from this many balls a triple's key (a n + b) n + c overflows int64: no expected ends
+_TRIPLE_KEY_MAX = 2_000_000
+
+
 class _VertexTable:
     """Growing table of canonical vertices, deduplicated by (quadruple, root).
 
@@ -599,6 +603,7 @@ class _VertexTable:
         self.size = 0
         self._buf = {name: np.zeros((16,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
         self._hash_arrays(1024)
+        self._triple_arrays(1024)
 
     def __getattr__(self, name):
         buf = self.__dict__.get("_buf")
@@ -648,6 +653,46 @@ class _VertexTable:
     def _key(self, q, root):
         return _vertex_key(q, root, self.n)
 
+    # the triples of the rows (``kernels/hashtable.py``): which other row shares a half-edge's
+    # triple, the end that a trace from it is expected to reach (:meth:`other_ends`)
+    def _triple_arrays(self, cap: int):
+        self._tk = np.zeros((cap, 2), dtype=np.int64)  # per slot: the triple's key, its codes
+        self._tk[:, 0] = -1
+        self._tw = wp.array(self._tk, dtype=wp.int64, device="cpu", copy=False)
+        self._tkeys = np.zeros(1, dtype=np.int64)  # keys in the table
+
+    def _add_triples(self, first: int, count: int):
+        """Insert the four triples of rows first .. first + count - 1, at load <= 1/2 even if all
+        four are new (each edge's triple is held by its two ends: about two new keys a row)."""
+        if self.n >= _TRIPLE_KEY_MAX:
+            return
+        need = int(self._tkeys[0]) + 4 * count
+        if 2 * need > len(self._tk):
+            cap = len(self._tk)
+            while 2 * need > cap:
+                cap *= 2
+            self._triple_arrays(cap)
+            count, first = first + count, 0  # re-insert every row, in order (the same keys again)
+        wp.launch(H.insert_triples, 1, inputs=[self._quads_w(), first, count, self.n, self._tw,
+                                               len(self._tk) - 1,
+                                               wp.array(self._tkeys, dtype=wp.int64, device="cpu", copy=False)],
+                  device="cpu")
+
+    def _quads_w(self):
+        return wp.array(self._buf["quads"], dtype=wp.int64, device="cpu", copy=False)
+
+    def other_ends(self, rows: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For half-edges (row, slot): the one other row whose quadruple holds the triple and the
+        slot of its left-out ball there, (-1, -1) when none or several do."""
+        m = len(rows)
+        out = np.full(m, -1, dtype=np.int64)
+        if m and self.n < _TRIPLE_KEY_MAX:
+            wp.launch(H.find_other_ends, m, inputs=[
+                self._quads_w(), wp.array(np.ascontiguousarray(rows, dtype=np.int64), dtype=wp.int64, device="cpu"),
+                wp.array(np.ascontiguousarray(slots, dtype=np.int64), dtype=wp.int64, device="cpu"), self.n,
+                self._tw, len(self._tk) - 1, wp.array(out, dtype=wp.int64, device="cpu", copy=False)], device="cpu")
+        return np.where(out >= 0, out // 4, -1), np.where(out >= 0, out % 4, -1)
+
     def lookup_or_add(self, q, root, p, t, degenerate):
         """Ids of the given canonical vertices, adding new ones. Returns (ids, is_new_mask)."""
         m = len(q)
@@ -679,6 +724,7 @@ class _VertexTable:
             self._buf["klo"][sl] = lo[rows]
             self.size = base + len(rows)
             is_new[rows] = True
+            self._add_triples(base, len(rows))
         dg = self.degenerate
         np.logical_or.at(dg, ids[degenerate], True)
         return ids, is_new
@@ -1221,8 +1267,10 @@ def _entered_hits(b: _Builder, e, p, t, count: str) -> np.ndarray:
     return drop
 
 
-def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples, e, p, t, f):
+def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples, e, p, t, f, known=None):
     """Add the traces of the half-edges (vertex ``vq``, ``triples``): the vertices met and the edges.
+    ``known``: per half-edge the row of its expected end (:func:`_known_ends`, -1: none); a trace
+    that confirmed it (flag 64) met that row, with no canonical form or lookup to compute.
     With ``b.filter_hits`` (a build restarted after a run-away) a trace that met a non-vertex
     (:func:`_entered_hits`) adds neither vertex nor edge."""
     if b.filter_hits:
@@ -1232,12 +1280,23 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
             keep = np.ones(len(e), dtype=bool)
             keep[drop] = False
             vq, triples, e, p, t, f = vq[keep], triples[keep], e[keep], p[keep], t[keep], f[keep]
+            if known is not None:
+                known = known[keep]
     # a half-edge from a vertex that met nothing on a closed curve, or found no curve at all (the
     # vertex lies on it): the trisector of a (nearly) collinear triple failed (_close_collinear)
     lost = (e < 0) & (((f & 8) != 0) | (((f & 4) != 0) & ((f & 32) == 0)))
     if lost.any():
         b.failed_closed.append(np.column_stack([triples[lost], vq[lost]]))
-    hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
+    if known is None:
+        hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
+    else:
+        hit = e >= 0
+        conf = hit & ((f & 64) != 0) & (known >= 0)
+        w = np.full(len(e), -1, dtype=np.int64)
+        w[hit & ~conf] = b.add_hits(table, triples, np.where(conf, -1, e), p, t, f)[2]
+        w[conf] = known[conf]
+        ids = w[hit]
+        qc = table.quads[ids]  # (the key of a row is its sorted quadruple)
     # the arc is also the edge of w that leaves out e: mark it traced
     eslot = np.argmax(qc == e[hit][:, None], axis=1)
     table.queued[ids, eslot] = True
@@ -1650,8 +1709,17 @@ def _trace_all(
             ht = np.full(len(vq), 1.0e300)
             hp[inr] = hint_p[vq[inr], slot[inr]]
             ht[inr] = hint_t[vq[inr], slot[inr]]
-        e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht)
-        hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f))
+        kw, kp, kt, ve = _known_ends(b, table, vq, slot)
+        if hints is None:
+            hp, ht = kp, kt
+        else:
+            # an update's own hints (old ends, expected unbounded edges) first
+            known = (ht >= 1.0e300) & (kt < 1.0e300)
+            hp[known], ht[known] = kp[known], kt[known]
+            ve[~known] = -1
+            kw[~known] = -1
+        e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht, verify_end=ve)
+        hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f, known=kw))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
     b.rounds = rounds
@@ -1679,6 +1747,35 @@ def _trace_all(
         _close_collinear(b, table, edge_rec)
     return _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=sort,
                      hulls=hulls.groups())
+
+
+def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarray):
+    """Expected ends of the half-edges (rows ``vq``, ``slot``) about to be traced: where exactly one
+    other known vertex w holds the triple, its sphere and its left-out ball. The trace then
+    certifies the arc up to w at once (``verify_end``: the one-piece hull test of an update, else
+    one search segment up to w) and traces as usual only if a ball comes first (the result is the
+    same either way; a 3dlb build's traces solve half as many balls). None for (nearly) degenerate
+    starts and ends, whose arcs may end at other quadruples of one sphere, nor for big spheres
+    (past 4 x (r_guess + r_max), the tracing's big pieces: under a bed resting on a plane the
+    spheres are nearly flat and which way a ball enters is round-off).
+    Returns (row (m,), hint_p (m, 3), hint_t (m,) (1e300: none), verify_end (m,)); -1: none."""
+    m = len(vq)
+    kw = np.full(m, -1, dtype=np.int64)
+    hp = np.zeros((m, 3))
+    ht = np.full(m, 1.0e300)  # F64_INF: no hint
+    ve = np.full(m, -1, dtype=np.int64)
+    w, ws = table.other_ends(vq, slot)
+    deg = table.degenerate
+    i = np.nonzero(w >= 0)[0]
+    big = 4.0 * (b.r_guess + b.rmax)
+    i = i[~deg[w[i]] & ~deg[vq[i]] & (table.t[w[i]] <= big) & (table.t[vq[i]] <= big)]
+    if len(i):
+        wi = w[i]
+        kw[i] = wi
+        hp[i] = table.p[wi]
+        ht[i] = table.t[wi]
+        ve[i] = table.quads[wi, ws[i]]
+    return kw, hp, ht, ve
 
 
 def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
