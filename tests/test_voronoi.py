@@ -1530,7 +1530,8 @@ def test_vertex_table_finds_the_one_other_vertex_of_a_triple():
     # added in batches, so that the table grows (and re-inserts its rows) on the way
     rng = np.random.default_rng(3)
     n = 12
-    quads = np.unique(np.sort(np.stack([rng.choice(n, 4, replace=False) for _ in range(400)]), axis=1), axis=0)
+    quads = np.stack([rng.choice(n, 4, replace=False) for _ in range(400)])
+    quads = np.unique(np.sort(quads, axis=1), axis=0)
     table = voronoi._VertexTable(n)
     for lo in range(0, len(quads), 37):
         q = quads[lo:lo + 37]
@@ -1561,7 +1562,8 @@ def test_known_ends_change_the_work_not_the_diagram(monkeypatch, shared):
 
     def none(b, table, vq, slot):
         m = len(vq)
-        return np.full(m, -1, dtype=np.int64), np.zeros((m, 3)), np.full(m, 1.0e300), np.full(m, -1, dtype=np.int64)
+        none_ = np.full(m, -1, dtype=np.int64)
+        return none_, np.zeros((m, 3)), np.full(m, 1.0e300), none_.copy()
 
     for c, r in sets:
         with_ends = voronoi.build(c, r, threads=1)

@@ -586,6 +586,11 @@ def _vertex_key_order(hi: np.ndarray, lo: np.ndarray, n: int) -> np.ndarray:
 _TRIPLE_KEY_MAX = 2_000_000
 
 
+def _host(a: np.ndarray):
+    """A CPU Warp view of an int64 numpy array (no copy: the kernel's writes land in ``a``)."""
+    return wp.array(a, dtype=wp.int64, device="cpu", copy=False)
+
+
 class _VertexTable:
     """Growing table of canonical vertices, deduplicated by (quadruple, root).
 
@@ -674,12 +679,10 @@ class _VertexTable:
             self._triple_arrays(cap)
             count, first = first + count, 0  # re-insert every row, in order (the same keys again)
         wp.launch(H.insert_triples, 1, inputs=[self._quads_w(), first, count, self.n, self._tw,
-                                               len(self._tk) - 1,
-                                               wp.array(self._tkeys, dtype=wp.int64, device="cpu", copy=False)],
-                  device="cpu")
+                                               len(self._tk) - 1, _host(self._tkeys)], device="cpu")
 
     def _quads_w(self):
-        return wp.array(self._buf["quads"], dtype=wp.int64, device="cpu", copy=False)
+        return _host(self._buf["quads"])
 
     def other_ends(self, rows: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For half-edges (row, slot): the one other row whose quadruple holds the triple and the
@@ -688,9 +691,9 @@ class _VertexTable:
         out = np.full(m, -1, dtype=np.int64)
         if m and self.n < _TRIPLE_KEY_MAX:
             wp.launch(H.find_other_ends, m, inputs=[
-                self._quads_w(), wp.array(np.ascontiguousarray(rows, dtype=np.int64), dtype=wp.int64, device="cpu"),
-                wp.array(np.ascontiguousarray(slots, dtype=np.int64), dtype=wp.int64, device="cpu"), self.n,
-                self._tw, len(self._tk) - 1, wp.array(out, dtype=wp.int64, device="cpu", copy=False)], device="cpu")
+                self._quads_w(), _host(np.ascontiguousarray(rows, dtype=np.int64)),
+                _host(np.ascontiguousarray(slots, dtype=np.int64)), self.n, self._tw, len(self._tk) - 1,
+                _host(out)], device="cpu")
         return np.where(out >= 0, out // 4, -1), np.where(out >= 0, out % 4, -1)
 
     def lookup_or_add(self, q, root, p, t, degenerate):
