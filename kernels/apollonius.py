@@ -1973,7 +1973,13 @@ def slide_face(
                         # covers the round-off of the dot products (|C - A| may be ~ra >> rc)
                         reach = (rc + tcap) * (one + wp.float64(1.0e-9))
                         reach = reach + wp.float64(1.0e-12) * (dCA + ra + wp.abs(t0))
-                        if wp.abs(wp.dot(C - A, v)) > reach or wp.dot(C - p0, w) < -reach:
+                        yc = wp.dot(C - p0, w)
+                        if wp.abs(wp.dot(C - A, v)) > reach or yc < -reach:
+                            continue
+                        # the radius grows along the slide, so a contact before the best one so
+                        # far (at y < best, radius <= bt) has yc <= y + rc + bt (seed_edges -5 to
+                        # -9 % on 3dlb and random sets; the margin is far above round-off)
+                        if yc - rc - bt > best + wp.float64(1.0e-6) * (rc + bt + best + tcap):
                             continue
                         c = g.cell_balls[q]
                         if c == i or c == j or active[c] == 0:
