@@ -149,11 +149,12 @@ def find_other_ends(
     table: wp.array2d(dtype=wp.int64),
     mask: wp.int64,
     other: wp.array(dtype=wp.int64),
+    base: int,
 ):
-    """For the half-edge (vertex ``rows[i]``, the triple leaving out its entry ``slots[i]``): the
-    code 4 * row + slot of the one other vertex that holds the triple, -1 when none or more than
-    one do."""
-    i = wp.tid()
+    """For the half-edge i = ``base`` + the thread id (vertex ``rows[i]``, the triple leaving out
+    its entry ``slots[i]``): the code 4 * row + slot of the one other vertex that holds the
+    triple, -1 when none or more than one do. Read-only on the table: parts may run in parallel."""
+    i = wp.tid() + base
     v = rows[i]
     key = quad_triple(quads[v, 0], quads[v, 1], quads[v, 2], quads[v, 3], int(slots[i]), n)
     s = triple_slot(table, mask, key)

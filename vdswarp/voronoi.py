@@ -684,16 +684,16 @@ class _VertexTable:
     def _quads_w(self):
         return _host(self._buf["quads"])
 
-    def other_ends(self, rows: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def other_ends(self, rows: np.ndarray, slots: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """For half-edges (row, slot): the one other row whose quadruple holds the triple and the
         slot of its left-out ball there, (-1, -1) when none or several do."""
         m = len(rows)
         out = np.full(m, -1, dtype=np.int64)
         if m and self.n < _TRIPLE_KEY_MAX:
-            wp.launch(H.find_other_ends, m, inputs=[
-                self._quads_w(), _host(np.ascontiguousarray(rows, dtype=np.int64)),
-                _host(np.ascontiguousarray(slots, dtype=np.int64)), self.n, self._tw, len(self._tk) - 1,
-                _host(out)], device="cpu")
+            inputs = [self._quads_w(), _host(np.ascontiguousarray(rows, dtype=np.int64)),
+                      _host(np.ascontiguousarray(slots, dtype=np.int64)), self.n, self._tw, len(self._tk) - 1,
+                      _host(out), 0]
+            _launch_parts(H.find_other_ends, m, inputs, (), "cpu", threads, base=len(inputs) - 1)
         return np.where(out >= 0, out // 4, -1), np.where(out >= 0, out % 4, -1)
 
     def lookup_or_add(self, q, root, p, t, degenerate):
@@ -1767,7 +1767,7 @@ def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarr
     hp = np.zeros((m, 3))
     ht = np.full(m, 1.0e300)  # F64_INF: no hint
     ve = np.full(m, -1, dtype=np.int64)
-    w, ws = table.other_ends(vq, slot)
+    w, ws = table.other_ends(vq, slot, b.threads if b.device == "cpu" else 1)
     deg = table.degenerate
     i = np.nonzero(w >= 0)[0]
     big = 4.0 * (b.r_guess + b.rmax)
