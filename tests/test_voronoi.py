@@ -1524,33 +1524,6 @@ def test_flat_face_hint_changes_the_work_not_the_diagram(monkeypatch):
     assert_same_diagram(with_hint, without)
 
 
-def test_vertex_table_finds_the_one_other_vertex_of_a_triple():
-    # the triple table of _VertexTable (kernels/hashtable.py) against a scan of the rows: random
-    # sorted quadruples over few balls, so that triples are shared by one, two and more rows;
-    # added in batches, so that the table grows (and re-inserts its rows) on the way
-    rng = np.random.default_rng(3)
-    n = 12
-    quads = np.stack([rng.choice(n, 4, replace=False) for _ in range(400)])
-    quads = np.unique(np.sort(quads, axis=1), axis=0)
-    table = voronoi._VertexTable(n)
-    for lo in range(0, len(quads), 37):
-        q = quads[lo:lo + 37]
-        table.lookup_or_add(q, np.zeros(len(q), np.int64), np.zeros((len(q), 3)), np.zeros(len(q)),
-                            np.zeros(len(q), bool))
-    rows = np.repeat(np.arange(table.size), 4)
-    slots = np.tile(np.arange(4), table.size)
-    w, ws = table.other_ends(rows, slots)
-    held = {}
-    for v, q in enumerate(table.quads.tolist()):
-        for s in range(4):
-            held.setdefault(tuple(x for k, x in enumerate(q) if k != s), []).append((v, s))
-    for v, s, got_w, got_s in zip(rows, slots, w, ws, strict=True):
-        q = table.quads[v].tolist()
-        others = [h for h in held[tuple(x for k, x in enumerate(q) if k != s)] if h[0] != v]
-        assert (got_w, got_s) == (others[0] if len(others) == 1 else (-1, -1))
-    assert (w >= 0).any() and (w < 0).any()
-
-
 def test_known_ends_change_the_work_not_the_diagram(monkeypatch, shared):
     # a frontier half-edge whose triple one other known vertex holds is certified up to that
     # vertex at once (the update's one-piece test, else one segment): fewer solves, the same

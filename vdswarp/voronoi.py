@@ -603,11 +603,13 @@ class _VertexTable:
     _FIELDS = (("quads", (4,), np.int64), ("p", (3,), np.float64), ("t", (), np.float64),
                ("degenerate", (), bool), ("queued", (4,), bool), ("khi", (), np.int64), ("klo", (), np.int64))
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, triples: bool = True):
+        """``triples``: keep the triple table too (:meth:`other_ends`; a CPU build's)."""
         self.n = max(n, 1)
         self.size = 0
         self._buf = {name: np.zeros((16,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
         self._hash_arrays(1024)
+        self.triples = triples and self.n < _TRIPLE_KEY_MAX
         self._triple_arrays(1024)
 
     def __getattr__(self, name):
@@ -669,7 +671,7 @@ class _VertexTable:
     def _add_triples(self, first: int, count: int):
         """Insert the four triples of rows first .. first + count - 1, at load <= 1/2 even if all
         four are new (each edge's triple is held by its two ends: about two new keys a row)."""
-        if self.n >= _TRIPLE_KEY_MAX:
+        if not self.triples:
             return
         need = int(self._tkeys[0]) + 4 * count
         if 2 * need > len(self._tk):
@@ -684,12 +686,12 @@ class _VertexTable:
     def _quads_w(self):
         return _host(self._buf["quads"])
 
-    def other_ends(self, rows: np.ndarray, slots: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def other_ends(self, rows: np.ndarray, slots: np.ndarray, threads: int = 1) -> tuple:
         """For half-edges (row, slot): the one other row whose quadruple holds the triple and the
         slot of its left-out ball there, (-1, -1) when none or several do."""
         m = len(rows)
         out = np.full(m, -1, dtype=np.int64)
-        if m and self.n < _TRIPLE_KEY_MAX:
+        if m and self.triples:
             inputs = [self._quads_w(), _host(np.ascontiguousarray(rows, dtype=np.int64)),
                       _host(np.ascontiguousarray(slots, dtype=np.int64)), self.n, self._tw, len(self._tk) - 1,
                       _host(out), 0]
@@ -1573,7 +1575,10 @@ def _trace_all(
     vertices next to known ones, is traced whole (fewer rounds, 3% more traces: 0.53 -> 0.50 s).
     """
     n = b.n
-    table = _VertexTable(n)
+    # expected ends (_known_ends) on the CPU only: in a warp of CUDA threads the confirmed arcs
+    # wait for the traced ones, and the table's serial inserts cost the host ~20 s at 1M balls
+    # (an H200: 1M 117 s with them against 96 s without)
+    table = _VertexTable(n, triples=b.device == "cpu")
     edge_rec = []  # (triple a,b,c as traced, v, w, dir)
     closed = []
     open_free = []
@@ -1767,7 +1772,9 @@ def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarr
     hp = np.zeros((m, 3))
     ht = np.full(m, 1.0e300)  # F64_INF: no hint
     ve = np.full(m, -1, dtype=np.int64)
-    w, ws = table.other_ends(vq, slot, b.threads if b.device == "cpu" else 1)
+    if not table.triples:
+        return kw, hp, ht, ve
+    w, ws = table.other_ends(vq, slot, b.threads)
     deg = table.degenerate
     i = np.nonzero(w >= 0)[0]
     big = 4.0 * (b.r_guess + b.rmax)
