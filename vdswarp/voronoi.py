@@ -22,7 +22,14 @@ Algorithm (exact up to float64 round-off, local, compiled in Warp kernels; see
    untraced one is slid from the vertex, away from the left-out ball, to the first ball it touches
    (the next vertex) or to infinity. Found vertices are canonicalised (sorted quadruple, root of one
    canonical system), deduplicated, and their untraced edges form the next frontier, until none is
-   left. The edge from w back to v is marked traced when v -> w is traced.
+   left. The edge from w back to v is marked traced when v -> w is traced. Where, when a
+   half-edge (v, triple T) is traced, exactly one other known vertex w holds T (a table of the
+   vertices' triples, ``kernels/hashtable.py``; about half the half-edges of a build), w is its
+   expected end: the arc v -> w is certified at once as an update certifies an old edge (below:
+   no ball but the two end balls may enter between two empty ends), and only a ball met first
+   makes the trace an ordinary one (:func:`_known_ends`; on the CPU: a 3dlb build solves half as
+   many balls). The result is the same either way (in exactly degenerate input, up to which
+   arcs of a degenerate sphere's circle of collinear triples the tracing reports).
 4. Every search is certified: candidates come from a grid query around c_a whose radius covers
    every ball that can enter any sphere of the traced arc (|c_e - c_a| < r_a + r_e + 2 t_max); the
    radius grows until it does; an open edge's tail to infinity is certified by a wedge test, so no
