@@ -1536,7 +1536,7 @@ def test_known_ends_change_the_work_not_the_diagram(monkeypatch, shared):
     def none(b, table, vq, slot):
         m = len(vq)
         none_ = np.full(m, -1, dtype=np.int64)
-        return none_, np.zeros((m, 3)), np.full(m, 1.0e300), none_.copy()
+        return (none_, none_), np.zeros((m, 3)), np.full(m, 1.0e300), none_.copy()
 
     for c, r in sets:
         with_ends = voronoi.build(c, r, threads=1)

@@ -1281,8 +1281,9 @@ def _entered_hits(b: _Builder, e, p, t, count: str) -> np.ndarray:
 
 def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples, e, p, t, f, known=None):
     """Add the traces of the half-edges (vertex ``vq``, ``triples``): the vertices met and the edges.
-    ``known``: per half-edge the row of its expected end (:func:`_known_ends`, -1: none); a trace
-    that confirmed it (flag 64) met that row, with no canonical form or lookup to compute.
+    ``known`` = (rows, slots): per half-edge the row of its expected end and the slot there of its
+    left-out ball (:func:`_known_ends`, -1: none); a trace that confirmed it (flag 64) met that
+    row, with no canonical form, lookup or slot search to compute.
     With ``b.filter_hits`` (a build restarted after a run-away) a trace that met a non-vertex
     (:func:`_entered_hits`) adds neither vertex nor edge."""
     if b.filter_hits:
@@ -1293,27 +1294,30 @@ def _record_traces(b: _Builder, table: _VertexTable, edge_rec: list, vq, triples
             keep[drop] = False
             vq, triples, e, p, t, f = vq[keep], triples[keep], e[keep], p[keep], t[keep], f[keep]
             if known is not None:
-                known = known[keep]
+                known = (known[0][keep], known[1][keep])
     # a half-edge from a vertex that met nothing on a closed curve, or found no curve at all (the
     # vertex lies on it): the trisector of a (nearly) collinear triple failed (_close_collinear)
     lost = (e < 0) & (((f & 8) != 0) | (((f & 4) != 0) & ((f & 32) == 0)))
     if lost.any():
         b.failed_closed.append(np.column_stack([triples[lost], vq[lost]]))
-    if known is None:
-        hit, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
-    else:
-        hit = e >= 0
-        conf = hit & ((f & 64) != 0) & (known >= 0)
-        w = np.full(len(e), -1, dtype=np.int64)
-        w[hit & ~conf] = b.add_hits(table, triples, np.where(conf, -1, e), p, t, f)[2]
-        w[conf] = known[conf]
-        ids = w[hit]
-        qc = table.quads[ids]  # (the key of a row is its sorted quadruple)
-    # the arc is also the edge of w that leaves out e: mark it traced
-    eslot = np.argmax(qc == e[hit][:, None], axis=1)
-    table.queued[ids, eslot] = True
+    hit = e >= 0
     w = np.full(len(vq), -1, dtype=np.int64)
-    w[hit] = ids
+    if known is None:
+        _, qc, ids, _ = b.add_hits(table, triples, e, p, t, f)
+        # the arc is also the edge of w that leaves out e: mark it traced
+        eslot = np.argmax(qc == e[hit][:, None], axis=1)
+        w[hit] = ids
+    else:
+        conf = hit & ((f & 64) != 0) & (known[0] >= 0)
+        rest = hit & ~conf
+        _, qc, ids_r, _ = b.add_hits(table, triples, np.where(conf, -1, e), p, t, f)
+        w[rest] = ids_r
+        w[conf] = known[0][conf]
+        es = np.empty(len(vq), dtype=np.int64)
+        es[rest] = np.argmax(qc == e[rest][:, None], axis=1)
+        es[conf] = known[1][conf]
+        ids, eslot = w[hit], es[hit]
+    table.queued[ids, eslot] = True
     edge_rec.append(np.column_stack([triples, vq, w, np.where((f & 16) != 0, -1, 1)]))
     return ids
 
@@ -1732,7 +1736,7 @@ def _trace_all(
             known = (ht >= 1.0e300) & (kt < 1.0e300)
             hp[known], ht[known] = kp[known], kt[known]
             ve[~known] = -1
-            kw[~known] = -1
+            kw[0][~known] = -1
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht, verify_end=ve)
         hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f, known=kw))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
@@ -1773,14 +1777,15 @@ def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarr
     starts and ends, whose arcs may end at other quadruples of one sphere, nor for big spheres
     (past 4 x (r_guess + r_max), the tracing's big pieces: under a bed resting on a plane the
     spheres are nearly flat and which way a ball enters is round-off).
-    Returns (row (m,), hint_p (m, 3), hint_t (m,) (1e300: none), verify_end (m,)); -1: none."""
+    Returns ((row (m,), its slot (m,)), hint_p (m, 3), hint_t (m,) (1e300: none), verify_end
+    (m,)); -1: none."""
     m = len(vq)
     kw = np.full(m, -1, dtype=np.int64)
     hp = np.zeros((m, 3))
     ht = np.full(m, 1.0e300)  # F64_INF: no hint
     ve = np.full(m, -1, dtype=np.int64)
     if not table.triples:
-        return kw, hp, ht, ve
+        return (kw, kw), hp, ht, ve
     w, ws = table.other_ends(vq, slot, b.threads)
     deg = table.degenerate
     i = np.nonzero(w >= 0)[0]
@@ -1792,7 +1797,7 @@ def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarr
         hp[i] = table.p[wi]
         ht[i] = table.t[wi]
         ve[i] = table.quads[wi, ws[i]]
-    return kw, hp, ht, ve
+    return (kw, ws), hp, ht, ve
 
 
 def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
