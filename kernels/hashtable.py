@@ -75,7 +75,7 @@ def lookup_or_insert_keys(
 # A second table, of int64 pairs (H, 2): per slot the triple's key (a n + b) n + c (a < b < c,
 # n balls: below 2^21 balls it fits; EMPTY marks a free slot) and the codes 4 * row + slot of the
 # first two vertices holding it, packed as (code1 + 1) | (code2 + 1) << 32 (0 in the high half:
-# no second; MANY: three or more). 16 bytes a slot: a 3dlb build's table is 4 MB.
+# no second; MANY: three or more). 16 bytes a slot: a 3dlb build's table ends at 2^19 slots, 8 MB.
 
 #: the high half of a triple's codes once three or more vertices hold it
 MANY = wp.constant(wp.int64(0x7FFFFFFF))

@@ -638,7 +638,7 @@ class _VertexTable:
     def _hash_arrays(self, cap: int):
         self._hk = np.zeros((cap, 4), dtype=np.int64)  # per slot: key hi, key lo, value (-1: free), pad
         self._hk[:, 2] = -1
-        self._hw = wp.array(self._hk, dtype=wp.int64, device="cpu", copy=False)
+        self._hw = _host(self._hk)
 
     def _probe(self, hi: np.ndarray, lo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`H.lookup_or_insert_keys` on the keys: (values or placeholders, slots)."""
@@ -672,7 +672,7 @@ class _VertexTable:
     def _triple_arrays(self, cap: int):
         self._tk = np.zeros((cap, 2), dtype=np.int64)  # per slot: the triple's key, its codes
         self._tk[:, 0] = -1
-        self._tw = wp.array(self._tk, dtype=wp.int64, device="cpu", copy=False)
+        self._tw = _host(self._tk)
         self._tkeys = np.zeros(1, dtype=np.int64)  # keys in the table
 
     def _add_triples(self, first: int, count: int):
@@ -1728,17 +1728,16 @@ def _trace_all(
             ht = np.full(len(vq), 1.0e300)
             hp[inr] = hint_p[vq[inr], slot[inr]]
             ht[inr] = hint_t[vq[inr], slot[inr]]
-        kw, kp, kt, ve = _known_ends(b, table, vq, slot)
+        (kw, ks), kp, kt, ve = _known_ends(b, table, vq, slot)
         if hints is None:
             hp, ht = kp, kt
         else:
             # an update's own hints (old ends, expected unbounded edges) first
             known = (ht >= 1.0e300) & (kt < 1.0e300)
             hp[known], ht[known] = kp[known], kt[known]
-            ve[~known] = -1
-            kw[0][~known] = -1
+            ve[~known] = kw[~known] = -1
         e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht, verify_end=ve)
-        hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f, known=kw))
+        hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f, known=(kw, ks)))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
     b.rounds = rounds
@@ -1781,23 +1780,24 @@ def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarr
     (m,)); -1: none."""
     m = len(vq)
     kw = np.full(m, -1, dtype=np.int64)
+    ks = np.full(m, -1, dtype=np.int64)
     hp = np.zeros((m, 3))
     ht = np.full(m, 1.0e300)  # F64_INF: no hint
     ve = np.full(m, -1, dtype=np.int64)
     if not table.triples:
-        return (kw, kw), hp, ht, ve
+        return (kw, ks), hp, ht, ve
     w, ws = table.other_ends(vq, slot, b.threads)
     deg = table.degenerate
     i = np.nonzero(w >= 0)[0]
     big = 4.0 * (b.r_guess + b.rmax)
     i = i[~deg[w[i]] & ~deg[vq[i]] & (table.t[w[i]] <= big) & (table.t[vq[i]] <= big)]
     if len(i):
-        wi = w[i]
-        kw[i] = wi
+        wi, si = w[i], ws[i]
+        kw[i], ks[i] = wi, si
         hp[i] = table.p[wi]
         ht[i] = table.t[wi]
-        ve[i] = table.quads[wi, ws[i]]
-    return (kw, ws), hp, ht, ve
+        ve[i] = table.quads[wi, si]
+    return (kw, ks), hp, ht, ve
 
 
 def _close_collinear(b: _Builder, table: _VertexTable, edge_rec: list) -> None:
