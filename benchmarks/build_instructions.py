@@ -19,6 +19,7 @@ misses and branch mispredictions, so confirm a gain in wall time too.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import re
 import subprocess
@@ -32,34 +33,24 @@ BALLS = ROOT.parent / "shared" / "data" / "balls" / "voronotalt_3dlb.xyzr"
 
 def child(balls: str, threads: int, move: float) -> None:
     """In the process under callgrind: warm up, then one instrumented build (or update)."""
-    import numpy as np
-
     from vdswarp import voronoi
-    from vdswarp._cmd_voronoi import random_balls
-    from vdswarp.io import read_balls
 
-    if balls.startswith("random:"):
-        c, r = random_balls(int(balls.split(":", 1)[1]), seed=0)
-    elif balls.endswith(".npz"):
-        z = np.load(balls)
-        c, r = z["centers"], z["radii"]
-    else:
-        c, r = read_balls(balls)
+    # after vdswarp (imported from the TREE of PYTHONPATH): replay_kernel puts this checkout first
+    rk = importlib.import_module("replay_kernel")
+
+    c, r = rk.load_balls(balls)
     d = voronoi.build(c, r, threads=threads)
-    moved = None
+    c2 = None
     if move > 0:
-        rng = np.random.default_rng(1)
-        u = rng.normal(size=c.shape)
-        u *= (move * r * rng.uniform(0.0, 1.0, len(r)) / np.linalg.norm(u, axis=1))[:, None]
-        moved = c + u
-        d.update(moved)  # (warm-up of the update's own paths)
+        c2 = rk.moved(c, r, move)
+        d.update(c2)  # (warm-up of the update's own paths)
     pid = str(os.getpid())
     subprocess.run(["callgrind_control", "-z", pid], capture_output=True, check=False)
     subprocess.run(["callgrind_control", "-i", "on", pid], capture_output=True, check=False)
-    if moved is None:
+    if c2 is None:
         voronoi.build(c, r, threads=threads)
     else:
-        d.update(moved)
+        d.update(c2)
     subprocess.run(["callgrind_control", "-i", "off", pid], capture_output=True, check=False)
     subprocess.run(["callgrind_control", "-d", "counted", pid], capture_output=True, check=False)
 

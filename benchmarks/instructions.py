@@ -82,13 +82,8 @@ def record(args, path: Path) -> int:
     import warp as wp
 
     from vdswarp import voronoi
-    from vdswarp._cmd_voronoi import random_balls
-    from vdswarp.io import read_balls
 
-    if args.balls.startswith("random:"):
-        c, r = random_balls(int(args.balls.split(":", 1)[1]), seed=0)
-    else:
-        c, r = read_balls(args.balls)
+    c, r = rk.load_balls(args.balls)
     calls = rk.record(args.kernel, c, r, args.move)
     rec = []
     for dim, inputs in calls:

@@ -38,6 +38,21 @@ from vdswarp.io import read_balls  # noqa: E402
 BALLS = ROOT.parent / "shared" / "data" / "balls" / "voronotalt_3dlb.xyzr"
 
 
+def load_balls(spec: str) -> tuple[np.ndarray, np.ndarray]:
+    """``random:N`` (the benchmark's random set, seed 0), else an XYZR or ``.npz`` file."""
+    if spec.startswith("random:"):
+        return random_balls(int(spec.split(":", 1)[1]), seed=0)
+    return read_balls(spec)
+
+
+def moved(c: np.ndarray, r: np.ndarray, move: float) -> np.ndarray:
+    """The centres after every ball moved by up to ``move`` x its radius (fixed seed)."""
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=c.shape)
+    u *= (move * r * rng.uniform(0.0, 1.0, len(r)) / np.linalg.norm(u, axis=1))[:, None]
+    return c + u
+
+
 def record(kernel: str, c: np.ndarray, r: np.ndarray, move: float = 0.0) -> list:
     """(dim, inputs) of every launch of ``kernel`` in a one-thread build of the balls, or with
     ``move`` > 0 in the ``update`` after every ball moved by up to ``move`` x its radius."""
@@ -55,10 +70,7 @@ def record(kernel: str, c: np.ndarray, r: np.ndarray, move: float = 0.0) -> list
         if d is None:
             voronoi.build(c, r, threads=1)
         else:
-            rng = np.random.default_rng(1)
-            u = rng.normal(size=c.shape)
-            u *= (move * r * rng.uniform(0.0, 1.0, len(r)) / np.linalg.norm(u, axis=1))[:, None]
-            d.update(c + u)
+            d.update(moved(c, r, move))
     finally:
         voronoi._launch = launch
     return calls
@@ -107,16 +119,13 @@ def differing(x: np.ndarray, y: np.ndarray) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("variants", nargs="*", help="copies of kernels/apollonius.py with a change")
-    ap.add_argument("--balls", default=str(BALLS), help="an XYZR file or random:N (default: 3dlb)")
+    ap.add_argument("--balls", default=str(BALLS), help="an XYZR or .npz file, or random:N (default: 3dlb)")
     ap.add_argument("--kernel", default="trace_from")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--move", type=float, default=0.0,
                     help="record the update after moves of up to this x the radius, not the build")
     a = ap.parse_args(argv)
-    if a.balls.startswith("random:"):
-        c, r = random_balls(int(a.balls.split(":", 1)[1]), seed=0)
-    else:
-        c, r = read_balls(a.balls)
+    c, r = load_balls(a.balls)
     calls = record(a.kernel, c, r, a.move)
     if not calls:
         print(f"no launch of {a.kernel} in that {'update' if a.move > 0 else 'build'}", file=sys.stderr)
