@@ -1685,13 +1685,10 @@ def _trace_all(
                 retraced[sel] = True
                 table.queued[prior_ids[sel // 4], sel % 4] = False
                 dirty[prior_ids[sel // 4]] = True
-        cand = np.nonzero(dirty[: len(table.t)])[0]
-        open_he = ~table.queued[cand]
-        busy = open_he.any(axis=1)
-        dirty[cand[~busy]] = False
-        rq, slot = np.nonzero(open_he[busy])
-        vq = cand[busy][rq]
-        if len(vq) == 0:
+        # every vertex with an untraced half-edge is dirty, so the frontier's size is the table's
+        # count of untraced half-edges (one count, no gather)
+        n_open = table.queued.size - np.count_nonzero(table.queued)
+        if n_open == 0:
             if far_done:
                 # vertex-less edges the seeds missed (and vertices found on the way)
                 ids, far = _loop_pass(b, table, closed, open_free, seed_pairs, loops_checked)
@@ -1709,12 +1706,18 @@ def _trace_all(
             continue
         rounds += 1
         _report_progress(b, rounds, len(table.t), t_start)
-        if chunk and len(vq) > CHUNK_MIN:
-            cls = ((vq * 2654435761) >> 7) % CHUNK_K
-            sel = cls == (rounds % CHUNK_K)
-            if not sel.any():
-                continue
-            vq, slot = vq[sel], slot[sel]
+        cand = np.nonzero(dirty[: len(table.t)])[0]
+        if chunk and n_open > CHUNK_MIN:
+            # this round's eighth of the frontier: the dirty vertices of one hash class (only
+            # their half-edges are gathered)
+            cand = cand[((cand * 2654435761) >> 7) % CHUNK_K == (rounds % CHUNK_K)]
+        open_he = ~table.queued[cand]
+        busy = open_he.any(axis=1)
+        dirty[cand[~busy]] = False
+        rq, slot = np.nonzero(open_he[busy])
+        vq = cand[busy][rq]
+        if len(vq) == 0:
+            continue
         table.queued[vq, slot] = True
         quads = table.quads[vq]
         keep = np.ones((len(vq), 4), dtype=bool)
