@@ -593,6 +593,17 @@ def _vertex_key_order(hi: np.ndarray, lo: np.ndarray, n: int) -> np.ndarray:
 _TRIPLE_KEY_MAX = 2_000_000
 
 
+def _rows(a: np.ndarray, i) -> np.ndarray:
+    """``a[i]`` for integer indices ``i`` along the first axis: ``np.take`` copies whole rows (of a
+    (m, 3) float array ~6x faster than fancy indexing, which goes element by element)."""
+    return np.take(a, i, axis=0)
+
+
+def _masked(a: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``a[mask]`` for a boolean mask along the first axis (``np.compress``: 2-6x faster)."""
+    return np.compress(mask, a, axis=0)
+
+
 def _host(a: np.ndarray):
     """A CPU Warp view of an int64 numpy array (no copy: the kernel's writes land in ``a``)."""
     return wp.array(a, dtype=wp.int64, device="cpu", copy=False)
@@ -727,8 +738,8 @@ class _VertexTable:
             ids[neg] = first_id[-ids[neg] - 2]
             self._grow(base + len(rows))
             sl = slice(base, base + len(rows))
-            self._buf["quads"][sl] = q[rows]
-            self._buf["p"][sl] = p[rows]
+            self._buf["quads"][sl] = _rows(q, rows)
+            self._buf["p"][sl] = _rows(p, rows)
             self._buf["t"][sl] = t[rows]
             self._buf["degenerate"][sl] = False
             self._buf["queued"][sl] = False
@@ -954,7 +965,7 @@ class _Builder:
         """Canonicalise the vertices the traces of ``triples`` met (ball e >= 0) and add them to
         ``table``. Returns (hit mask, sorted quadruples, ids, is_new)."""
         hit = e >= 0
-        qc, root, pc, tc = self.canonical(np.column_stack([triples[hit], e[hit]]), p[hit], t[hit])
+        qc, root, pc, tc = self.canonical(np.column_stack([_masked(triples, hit), e[hit]]), _masked(p, hit), t[hit])
         ids, is_new = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
         return hit, qc, ids, is_new
 
@@ -982,7 +993,7 @@ class _Builder:
         cc = out_c.numpy().astype(np.int64)
         i = np.nonzero(cc >= 0)[0]
         triples = np.column_stack([i, nb[i], cc[i]])
-        p = out_p.numpy()[i]
+        p = _rows(out_p.numpy(), i)
         t = out_t.numpy()[i]
         # a seed must be an empty sphere (the slide's first contact): in near-singular cuts (a
         # two-radius lattice jittered by 1e-6) a slide could pass a ball whose root round-off
@@ -1185,13 +1196,13 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
     dirs = np.where(sw, -dirs, dirs)
     dirs[ev[:, 0] < 0] = 1.0  # an infinite edge with no vertex: +1, as _assemble gives it
     eo = _edge_order(ebs, ev[:, 0], ev[:, 1], n, V)
-    es, vs, ds = ebs[eo], ev[eo], dirs[eo]
+    es, vs, ds = _rows(ebs, eo), _rows(ev, eo), dirs[eo]
     if len(eo) > 1:
         # the unsorted assembly may list an edge twice (traced from both ends)
         first = np.ones(len(eo), dtype=bool)
         first[1:] = (es[1:] != es[:-1]).any(axis=1) | (vs[1:] != vs[:-1]).any(axis=1)
         if not first.all():
-            es, vs, ds = es[first], vs[first], ds[first]
+            es, vs, ds = _masked(es, first), _masked(vs, first), ds[first]
     ce = np.sort(perm[d.closed_edges], axis=1)
     if len(ce):
         ce = ce[np.lexsort((ce[:, 2], ce[:, 1], ce[:, 0]))]
@@ -1204,8 +1215,8 @@ def _unpermute(d: Diagram, perm: np.ndarray, c: np.ndarray, r: np.ndarray) -> Di
         centers=c,
         radii=r,
         hidden_by=hb,
-        vertex_balls=vb[order],
-        vertex_centers=d.vertex_centers[order],
+        vertex_balls=_rows(vb, order),
+        vertex_centers=_rows(d.vertex_centers, order),
         vertex_radii=d.vertex_radii[order],
         vertex_degree=deg_n,
         vertex_gen_offsets=goff_n,
@@ -1490,7 +1501,7 @@ def _loop_pass(b: _Builder, table: _VertexTable, closed: list, open_free: list, 
         flag[known.ravel()] = True
         if not flag.any():
             return _ids(found), none
-        rows = table.quads[flag[table.quads].any(axis=1)]
+        rows = _masked(table.quads, flag[table.quads].any(axis=1))
         pa = [rows[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]
         pa += [t[:, [i, j]] for t in tris for i, j in ((0, 1), (0, 2), (1, 2))]
         pa.append(np.asarray(seed_pairs, dtype=np.int64).reshape(-1, 2))
@@ -1719,11 +1730,11 @@ def _trace_all(
         if len(vq) == 0:
             continue
         table.queued[vq, slot] = True
-        quads = table.quads[vq]
+        quads = _rows(table.quads, vq)
         keep = np.ones((len(vq), 4), dtype=bool)
         keep[np.arange(len(vq)), slot] = False
         triples = quads[keep].reshape(-1, 3)
-        excl = quads[np.arange(len(vq)), slot]
+        excl = np.take(quads.ravel(), 4 * np.arange(len(vq)) + slot)
         hp = ht = None
         if hints is not None:
             inr = vq < len(hint_t)
@@ -1739,7 +1750,7 @@ def _trace_all(
             known = (ht >= 1.0e300) & (kt < 1.0e300)
             hp[known], ht[known] = kp[known], kt[known]
             ve[~known] = kw[~known] = -1
-        e, p, t, f = b.trace(triples, excl, table.p[vq], table.t[vq], np.ones(len(vq)), hp, ht, verify_end=ve)
+        e, p, t, f = b.trace(triples, excl, _rows(table.p, vq), table.t[vq], np.ones(len(vq)), hp, ht, verify_end=ve)
         hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f, known=(kw, ks)))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
@@ -1797,9 +1808,9 @@ def _known_ends(b: _Builder, table: _VertexTable, vq: np.ndarray, slot: np.ndarr
     if len(i):
         wi, si = w[i], ws[i]
         kw[i], ks[i] = wi, si
-        hp[i] = table.p[wi]
+        hp[i] = _rows(table.p, wi)
         ht[i] = table.t[wi]
-        ve[i] = table.quads[wi, si]
+        ve[i] = np.take(table.quads.ravel(), 4 * wi + si)
     return (kw, ks), hp, ht, ve
 
 
@@ -2202,14 +2213,14 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
         vb = gb_u[goff[:-1, None] + np.arange(4)[None, :]]
     else:
         vb = gb_u.reshape(V, 4) if V else np.zeros((0, 4), dtype=np.int64)
-    vp = table.p[reps]
+    vp = _rows(table.p, reps)
     vt = table.t[reps]
     if sort:
         # vertex order: by quadruple then radius (Voronota's layout)
         order = _vertex_order(vb, vt, n, vp)
         newid = np.empty(V, dtype=np.int64)
         newid[order] = np.arange(V)
-        vb, vp, vt, deg = vb[order], vp[order], vt[order], deg[order]
+        vb, vp, vt, deg = _rows(vb, order), _rows(vp, order), vt[order], deg[order]
         # regroup generator CSR in the new order (four generators each: the sorted rows)
         if V and deg.max() > 4:
             gvn = newid[gv_u]
@@ -2245,17 +2256,26 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
             edge_balls, edge_vertices, edge_dirs = tri, np.column_stack([lo, hi]), dr.astype(np.float64)
         else:
             er[:, 3], er[:, 4], er[:, 5] = lo, hi, dr  # er is a fresh array: reuse it as the edge rows
-            ek = er if nondeg.all() else er[nondeg]
+            ek = er if nondeg.all() else _masked(er, nondeg)
             if len(ek):
                 # ordered and deduplicated (by triple and ends) with one gather of the rows: the
                 # five key columns are compared in order one by one
                 o = _edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)
                 first = np.ones(len(ek), dtype=bool)
-                first[1:] = False
-                for k in range(5):
-                    col = ek[o, k]
-                    first[1:] |= col[1:] != col[:-1]
-                ek = ek[o[first]]
+                if n < 2_000_000:
+                    # a row can repeat only its predecessor of the same triple (one packed key),
+                    # and such pairs are few: their ends are compared
+                    tk = ((ek[:, 0] * n + ek[:, 1]) * n + ek[:, 2])[o]
+                    i = np.nonzero(tk[1:] == tk[:-1])[0] + 1
+                    if len(i):
+                        a, c2 = o[i], o[i - 1]
+                        first[i] = (ek[a, 3] != ek[c2, 3]) | (ek[a, 4] != ek[c2, 4])
+                else:
+                    first[1:] = False
+                    for k in range(5):
+                        col = ek[o, k]
+                        first[1:] |= col[1:] != col[:-1]
+                ek = _rows(ek, o[first])
             else:
                 ek = np.zeros((0, 6), dtype=np.int64)
             edge_balls, edge_vertices, edge_dirs = ek[:, :3], ek[:, 3:5], ek[:, 5].astype(np.float64)
@@ -2271,9 +2291,17 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
             # each before the edges of its triple (its ends, -1, come first); few, so inserted
             tk = (edge_balls[:, 0] * n + edge_balls[:, 1]) * n + edge_balls[:, 2]
             at = np.searchsorted(tk, (ofe[:, 0] * n + ofe[:, 1]) * n + ofe[:, 2], side="left")
-            edge_balls = np.insert(edge_balls, at, ofe, axis=0)
-            edge_vertices = np.insert(edge_vertices, at, -1, axis=0)
-            edge_dirs = np.insert(edge_dirs, at, 1.0)
+            # np.insert at the (ascending) positions ``at``, one placement for the three arrays
+            new = at + np.arange(len(at))
+            old_rows = np.ones(len(tk) + len(at), dtype=bool)
+            old_rows[new] = False
+            eb = np.empty((len(old_rows), 3), dtype=edge_balls.dtype)
+            eb[old_rows], eb[new] = edge_balls, ofe
+            ev = np.full((len(old_rows), 2), -1, dtype=edge_vertices.dtype)
+            ev[old_rows] = edge_vertices
+            ed = np.ones(len(old_rows))
+            ed[old_rows] = edge_dirs
+            edge_balls, edge_vertices, edge_dirs = eb, ev, ed
         else:
             edge_balls = np.concatenate([edge_balls, ofe])
             edge_vertices = np.concatenate([edge_vertices, -np.ones((len(ofe), 2), dtype=np.int64)])
@@ -2551,12 +2579,12 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     b = _Builder(c, r, device, threads=threads, rank=rank)
     hid = b.hidden_by >= 0
     vis = ~hid[d.vertex_balls].any(axis=1)
-    quads = d.vertex_balls[vis]
+    quads = _masked(d.vertex_balls, vis)
     # 1. re-solve each old vertex: the root nearest the old sphere moved with its generators (a
     # common translation moves it exactly; a jump of up to the triple's scale is allowed, the
     # emptiness test rejects what is no longer a vertex)
-    moved = (c - d.centers)[quads].mean(axis=1)
-    pq, proot, pp, pt = b.canonical(quads, d.vertex_centers[vis] + moved, d.vertex_radii[vis], jump_tol=1.0)
+    moved = np.take(c - d.centers, quads, axis=0).mean(axis=1)
+    pq, proot, pp, pt = b.canonical(quads, _masked(d.vertex_centers, vis) + moved, d.vertex_radii[vis], jump_tol=1.0)
     # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
     # root: then neither is trusted (both are found again by tracing from their neighbours)
     hi, lo = _vertex_key(pq, np.maximum(proot, 0), max(n, 1))
@@ -2573,18 +2601,18 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     # prior index of each old vertex row (-1: not kept)
     pos = np.full(len(d.vertex_radii), -1, dtype=np.int64)
     pos[np.nonzero(vis)[0][ok]] = np.arange(int(ok.sum()))
-    kq, kp, kt, kroot = pq[ok], pp[ok], pt[ok], proot[ok]
+    kq, kp, kt, kroot = _masked(pq, ok), _masked(pp, ok), pt[ok], proot[ok]
     # 2. old edges between two kept vertices: one trace each, from v towards the expected end w
     ev = d.edge_vertices
     fin = (ev[:, 0] >= 0) & (ev[:, 1] >= 0) & (ev[:, 0] != ev[:, 1])
     fin[fin] = (pos[ev[fin, 0]] >= 0) & (pos[ev[fin, 1]] >= 0)
     ei = np.nonzero(fin)[0]
-    tri = d.edge_balls[ei]
+    tri = _rows(d.edge_balls, ei)
     vi, wi = pos[ev[ei, 0]], pos[ev[ei, 1]]
     # the ball left out at each end and its slot
-    xa, sv = _left_out(kq[vi], tri)
-    xb, sw = _left_out(kq[wi], tri)
-    e, p, t, f = b.trace(tri, xa, kp[vi], kt[vi], np.ones(len(ei)), kp[wi], kt[wi], verify_end=xb)
+    xa, sv = _left_out(_rows(kq, vi), tri)
+    xb, sw = _left_out(_rows(kq, wi), tri)
+    e, p, t, f = b.trace(tri, xa, _rows(kp, vi), kt[vi], np.ones(len(ei)), _rows(kp, wi), kt[wi], verify_end=xb)
     # confirmed in the kernel (flag 64), or traced in full and arrived at w all the same
     same_end = (f & 64) != 0
     full = ~same_end & (e == xb) & ((f & 33) == 0)
