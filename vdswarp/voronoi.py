@@ -1939,7 +1939,7 @@ def _far_pass(b: _Builder, table: _VertexTable, edge_rec, open_free, extra=None)
     (m, 3) whose empty crossings start the walk too (:func:`_loop_pass`: a part of the far graph
     that no traced edge reaches)."""
     n = b.n
-    er = [x[x[:, 4] < 0] for x in edge_rec if len(x)]
+    er = [_masked(x, x[:, 4] < 0) for x in edge_rec if len(x)]
     er = np.concatenate(er) if er else np.zeros((0, 6), np.int64)
     free = [np.sort(x, axis=1) for x in open_free if len(x)]
     T = b.t_far
@@ -2622,15 +2622,15 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     queued = np.zeros((len(kt), 4), dtype=bool)
     queued[vi, sv] = True  # traced here, passed or not
     queued[wi[same_end], sw[same_end]] = True
-    kept = np.column_stack([tri[same_end], vi[same_end], wi[same_end],
+    kept = np.column_stack([_masked(tri, same_end), vi[same_end], wi[same_end],
                             np.where((f[same_end] & 16) != 0, -1, 1)])
     bad = ~same_end
     pretraced = (vi[bad], sv[bad], tri[bad], e[bad], p[bad], t[bad], f[bad])
     # seeds of every ball, as in a build (they are what finds vertex-less closed and infinite
     # edges); a seed on the triple of a confirmed edge would only find known vertices: not traced
     seed_pairs, st, sp, stt = b.seeds()
-    need = ~_in_sorted(np.sort(_triple_key(tri[same_end], n)), _triple_key(st, n))
-    st, sp, stt = st[need], sp[need], stt[need]
+    need = ~_in_sorted(np.sort(_triple_key(_masked(tri, same_end), n)), _triple_key(st, n))
+    st, sp, stt = _masked(st, need), _masked(sp, need), stt[need]
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint, and
     # an old edge to infinity from a kept vertex is expected to be one again (hint t = -inf: its
     # trace tests the tail to infinity from its first climbing segment on, not from 2 x the extent)
