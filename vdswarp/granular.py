@@ -178,7 +178,7 @@ class GranularParams:
     max_outer: int = 24
     velocity_passes: int = 8
     diagram_device: str = "cpu"
-    diagram_update: bool = True  # Diagram.update: exact (equals build), ~0.7 x its cost
+    diagram_update: bool = True  # Diagram.update: exact (equals build), ~0.75 x its cost
     contacts: Literal["diagram", "grid"] = "diagram"
     gap: float = 1e-4
     relaxation: float = 1.0

@@ -99,7 +99,7 @@ in the (t, mu) plane -- no ball's linear form negative at a corner confirms it w
 ``hull_clear`` -- else in one certified segment);
 what fails, and every half-edge of a vertex met anew, is traced as in a build, and so are the
 seeds of all balls that do not land on a confirmed edge. The result is that
-of ``build``; the cost is ~0.7 x a build when every ball moves by up to 0.05 x its radius. Where
+of ``build``; the cost is ~0.75 x a build when every ball moves by up to 0.05 x its radius. Where
 the old or the new diagram has a degenerate vertex, ``update`` is a ``build`` (which quadruples of
 a degenerate sphere the tracing reaches, and so its edges, can depend on the order of the work);
 so it is where the motion would leave few old vertices (their generators moved apart,
