@@ -2258,8 +2258,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
             er[:, 3], er[:, 4], er[:, 5] = lo, hi, dr  # er is a fresh array: reuse it as the edge rows
             ek = er if nondeg.all() else _masked(er, nondeg)
             if len(ek):
-                # ordered and deduplicated (by triple and ends) with one gather of the rows: the
-                # five key columns are compared in order one by one
+                # ordered and deduplicated (by triple and ends) with one gather of the rows
                 o = _edge_order(ek[:, :3], ek[:, 3], ek[:, 4], n, V)
                 first = np.ones(len(ek), dtype=bool)
                 if n < 2_000_000:
@@ -2270,7 +2269,7 @@ def _assemble(b, table, seed_pairs, edge_rec, closed, open_free, t_start, sort=T
                     if len(i):
                         a, c2 = o[i], o[i - 1]
                         first[i] = (ek[a, 3] != ek[c2, 3]) | (ek[a, 4] != ek[c2, 4])
-                else:
+                else:  # (the packed key overflows: the five key columns one by one)
                     first[1:] = False
                     for k in range(5):
                         col = ek[o, k]
