@@ -604,6 +604,14 @@ def _masked(a: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.compress(mask, a, axis=0)
 
 
+def _pow2_at_least(x: int, floor: int) -> int:
+    """The smallest power of two >= max(x, floor) (floor a power of two)."""
+    cap = floor
+    while cap < x:
+        cap *= 2
+    return cap
+
+
 def _host(a: np.ndarray):
     """A CPU Warp view of an int64 numpy array (no copy: the kernel's writes land in ``a``)."""
     return wp.array(a, dtype=wp.int64, device="cpu", copy=False)
@@ -621,14 +629,19 @@ class _VertexTable:
     _FIELDS = (("quads", (4,), np.int64), ("p", (3,), np.float64), ("t", (), np.float64),
                ("degenerate", (), bool), ("queued", (4,), bool), ("khi", (), np.int64), ("klo", (), np.int64))
 
-    def __init__(self, n: int, triples: bool = True):
-        """``triples``: keep the triple table too (:meth:`other_ends`; a CPU build's)."""
+    def __init__(self, n: int, triples: bool = True, expect: int = 0):
+        """``triples``: keep the triple table too (:meth:`other_ends`; a CPU build's). ``expect``:
+        the vertices expected, which the rows and both hash tables are sized for at once (growing
+        re-inserts every key: random 100k grew each table four times, ~0.5 s in all). Results do
+        not depend on the sizes, only the cost does."""
         self.n = max(n, 1)
         self.size = 0
-        self._buf = {name: np.zeros((16,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
-        self._hash_arrays(1024)
+        rows = max(int(expect), 16)
+        self._buf = {name: np.zeros((rows,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
+        self._hash_arrays(_pow2_at_least(2 * expect, 1024))  # load <= 1/2
         self.triples = triples and self.n < _TRIPLE_KEY_MAX
-        self._triple_arrays(1024)
+        # ~2 triple keys a vertex, and room for a round's worth of new ones (see _add_triples)
+        self._triple_arrays(_pow2_at_least(6 * expect, 1024) if self.triples else 1024)
 
     def __getattr__(self, name):
         buf = self.__dict__.get("_buf")
@@ -647,8 +660,8 @@ class _VertexTable:
             self._buf[name] = nb
 
     def _hash_arrays(self, cap: int):
-        self._hk = np.zeros((cap, 4), dtype=np.int64)  # per slot: key hi, key lo, value (-1: free), pad
-        self._hk[:, 2] = -1
+        # per slot: key hi, key lo, value (-1: a free slot, whose other entries are never read), pad
+        self._hk = np.full((cap, 4), -1, dtype=np.int64)
         self._hw = _host(self._hk)
 
     def _probe(self, hi: np.ndarray, lo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -681,8 +694,8 @@ class _VertexTable:
     # the triples of the rows (``kernels/hashtable.py``): which other row shares a half-edge's
     # triple, the end that a trace from it is expected to reach (:meth:`other_ends`)
     def _triple_arrays(self, cap: int):
-        self._tk = np.zeros((cap, 2), dtype=np.int64)  # per slot: the triple's key, its codes
-        self._tk[:, 0] = -1
+        # per slot: the triple's key (-1: a free slot, whose codes are never read), its codes
+        self._tk = np.full((cap, 2), -1, dtype=np.int64)
         self._tw = _host(self._tk)
         self._tkeys = np.zeros(1, dtype=np.int64)  # keys in the table
 
@@ -1600,7 +1613,12 @@ def _trace_all(
     # expected ends (_known_ends) on the CPU only: in a warp of CUDA threads the confirmed arcs
     # wait for the traced ones, and the table's serial inserts cost the host ~20 s at 1M balls
     # (an H200: 1M 117 s with them against 96 s without)
-    table = _VertexTable(n, triples=b.device == "cpu")
+    # sized for the vertices expected: the prior ones (an update's, an insertion's) and a few more,
+    # else ~6.5 a visible ball (random sets 6.0-6.1, proteins 6.6-6.8, the landing bed 5.8); more
+    # only cost the tables' growth
+    expect = (len(prior[0]) * 17 // 16 + 1024 if prior is not None
+              else int(6.5 * np.count_nonzero(b.hidden_by < 0)))
+    table = _VertexTable(n, triples=b.device == "cpu", expect=expect)
     edge_rec = []  # (triple a,b,c as traced, v, w, dir)
     closed = []
     open_free = []
