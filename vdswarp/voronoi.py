@@ -978,7 +978,8 @@ class _Builder:
         """Canonicalise the vertices the traces of ``triples`` met (ball e >= 0) and add them to
         ``table``. Returns (hit mask, sorted quadruples, ids, is_new)."""
         hit = e >= 0
-        qc, root, pc, tc = self.canonical(np.column_stack([_masked(triples, hit), e[hit]]), _masked(p, hit), t[hit])
+        quads = np.column_stack([_masked(triples, hit), e[hit]])
+        qc, root, pc, tc = self.canonical(quads, _masked(p, hit), t[hit])
         ids, is_new = table.lookup_or_add(qc, np.maximum(root, 0), pc, tc, (f[hit] & 1) != 0)
         return hit, qc, ids, is_new
 
@@ -1768,7 +1769,8 @@ def _trace_all(
             known = (ht >= 1.0e300) & (kt < 1.0e300)
             hp[known], ht[known] = kp[known], kt[known]
             ve[~known] = kw[~known] = -1
-        e, p, t, f = b.trace(triples, excl, _rows(table.p, vq), table.t[vq], np.ones(len(vq)), hp, ht, verify_end=ve)
+        e, p, t, f = b.trace(triples, excl, _rows(table.p, vq), table.t[vq], np.ones(len(vq)), hp, ht,
+                             verify_end=ve)
         hulls.examine(b, table, _record_traces(b, table, edge_rec, vq, triples, e, p, t, f, known=(kw, ks)))
         if not b.filter_hits and len(table.t) > _RUNAWAY_PER_BALL * b.n + 4096:
             raise _Runaway()
@@ -2601,7 +2603,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     # common translation moves it exactly; a jump of up to the triple's scale is allowed, the
     # emptiness test rejects what is no longer a vertex)
     moved = np.take(c - d.centers, quads, axis=0).mean(axis=1)
-    pq, proot, pp, pt = b.canonical(quads, _masked(d.vertex_centers, vis) + moved, d.vertex_radii[vis], jump_tol=1.0)
+    pq, proot, pp, pt = b.canonical(quads, _masked(d.vertex_centers, vis) + moved, d.vertex_radii[vis],
+                                    jump_tol=1.0)
     # two old vertices of one quadruple (its two tangent spheres) must not re-solve to the same
     # root: then neither is trusted (both are found again by tracing from their neighbours)
     hi, lo = _vertex_key(pq, np.maximum(proot, 0), max(n, 1))
@@ -2629,7 +2632,8 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     # the ball left out at each end and its slot
     xa, sv = _left_out(_rows(kq, vi), tri)
     xb, sw = _left_out(_rows(kq, wi), tri)
-    e, p, t, f = b.trace(tri, xa, _rows(kp, vi), kt[vi], np.ones(len(ei)), _rows(kp, wi), kt[wi], verify_end=xb)
+    e, p, t, f = b.trace(tri, xa, _rows(kp, vi), kt[vi], np.ones(len(ei)), _rows(kp, wi), kt[wi],
+                         verify_end=xb)
     # confirmed in the kernel (flag 64), or traced in full and arrived at w all the same
     same_end = (f & 64) != 0
     full = ~same_end & (e == xb) & ((f & 33) == 0)
