@@ -640,8 +640,9 @@ class _VertexTable:
         self._buf = {name: np.zeros((rows,) + shape, dtype=dt) for name, shape, dt in self._FIELDS}
         self._hash_arrays(_pow2_at_least(2 * expect, 1024))  # load <= 1/2
         self.triples = triples and self.n < _TRIPLE_KEY_MAX
-        # ~2 triple keys a vertex, and room for a round's worth of new ones (see _add_triples)
-        self._triple_arrays(_pow2_at_least(6 * expect, 1024) if self.triples else 1024)
+        # ~2 triple keys a vertex, and room for a round's worth of new ones at load <= 1/2 (see
+        # _add_triples): 3dlb, random 10k and 100k end at the sizes growth reached, 1M at 2^25
+        self._triple_arrays(_pow2_at_least(9 * expect // 2, 1024) if self.triples else 1024)
 
     def __getattr__(self, name):
         buf = self.__dict__.get("_buf")
@@ -1615,10 +1616,10 @@ def _trace_all(
     # wait for the traced ones, and the table's serial inserts cost the host ~20 s at 1M balls
     # (an H200: 1M 117 s with them against 96 s without)
     # sized for the vertices expected: the prior ones (an update's, an insertion's) and a few more,
-    # else ~6.5 a visible ball (random sets 6.0-6.1, proteins 6.6-6.8, the landing bed 5.8); more
-    # only cost the tables' growth
+    # else 7 a visible ball (random sets have 6.0-6.2, proteins 6.6-6.8, the landing bed 5.8;
+    # at 6.5 the 3dlb rows outgrew the tables once); more only cost the tables' growth
     expect = (len(prior[0]) * 17 // 16 + 1024 if prior is not None
-              else int(6.5 * np.count_nonzero(b.hidden_by < 0)))
+              else 7 * int(np.count_nonzero(b.hidden_by < 0)))
     table = _VertexTable(n, triples=b.device == "cpu", expect=expect)
     edge_rec = []  # (triple a,b,c as traced, v, w, dir)
     closed = []
