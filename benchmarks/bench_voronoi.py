@@ -114,7 +114,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=None,
+                    help="best of this many builds per case (default: 3 on the CPU, whose timings "
+                         "drift by 10-40 %% from minute to minute on a shared box; 1 on a GPU)")
     ap.add_argument("--threads", type=int, default=1,
                     help="CPU threads for the tracing kernels (the issue's targets are for one)")
     ap.add_argument("--no-files", action="store_true", help="skip the ball files of ../shared/data/balls")
@@ -134,6 +136,8 @@ def main() -> int:
                          "gives each gap between them one cell)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.repeat is None:
+        a.repeat = 3 if a.device == "cpu" else 1
     if a.case:
         print(json.dumps(one_case(a.case, a.device, a.repeat, a.threads, a.breakdown)))
         return 0
@@ -148,7 +152,8 @@ def main() -> int:
         cases += ["grid:20", "grid:30", "circle:100", "circle:200"]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     rows = []
-    print(f"device {a.device}, {a.threads} thread(s); one process per case (peak RSS of that process)")
+    print(f"device {a.device}, {a.threads} thread(s), best of {a.repeat}; one process per case "
+          "(peak RSS of that process)")
     print(f"{'case':34s} {'balls':>8s} {'vertices':>9s} {'seconds':>9s} {'vertices/s':>11s} {'peak MB':>8s}")
     for spec in cases:
         r = subprocess.run(
