@@ -91,14 +91,11 @@ def check(spec: str, gap: float, samples: int, threads: int) -> int:
         raise SystemExit(f"{spec}: {len(pairs)} close pairs ({len(pairs) / len(vis):.0f} a ball) at "
                          f"--gap {gap}: use a smaller gap")
     tri = close_triples(pairs)
-
-    def key(t):
-        return (t[:, 0] * n + t[:, 1]) * n + t[:, 2]
-
-    have = [key(d.edge_balls), key(np.asarray(d.closed_edges).reshape(-1, 3))]
-    have += [key(np.delete(d.vertex_balls, s, axis=1)) for s in range(4)]
+    key = voronoi._triple_key  # (a n + b) n + c of the sorted triple
+    have = [key(d.edge_balls, n), key(np.asarray(d.closed_edges).reshape(-1, 3), n)]
+    have += [key(np.delete(d.vertex_balls, s, axis=1), n) for s in range(4)]
     have = np.unique(np.concatenate(have))
-    cand = tri[~np.isin(key(tri), have)]
+    cand = tri[~np.isin(key(tri, n), have)]
     b = voronoi._Builder(c, r, "cpu", threads=threads)
     missing = []
     for s in range(0, len(cand), 100_000):

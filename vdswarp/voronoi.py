@@ -707,10 +707,7 @@ class _VertexTable:
             return
         need = int(self._tkeys[0]) + 4 * count
         if 2 * need > len(self._tk):
-            cap = len(self._tk)
-            while 2 * need > cap:
-                cap *= 2
-            self._triple_arrays(cap)
+            self._triple_arrays(_pow2_at_least(2 * need, len(self._tk)))
             count, first = first + count, 0  # re-insert every row, in order (the same keys again)
         wp.launch(H.insert_triples, 1, inputs=[self._quads_w(), first, count, self.n, self._tw,
                                                len(self._tk) - 1, _host(self._tkeys)], device="cpu")
@@ -2644,14 +2641,14 @@ def _update_sorted(d, c, r, device, threads, t_start, sort, rank=None):
     queued = np.zeros((len(kt), 4), dtype=bool)
     queued[vi, sv] = True  # traced here, passed or not
     queued[wi[same_end], sw[same_end]] = True
-    kept = np.column_stack([_masked(tri, same_end), vi[same_end], wi[same_end],
-                            np.where((f[same_end] & 16) != 0, -1, 1)])
+    tri_same = _masked(tri, same_end)
+    kept = np.column_stack([tri_same, vi[same_end], wi[same_end], np.where((f[same_end] & 16) != 0, -1, 1)])
     bad = ~same_end
     pretraced = (vi[bad], sv[bad], tri[bad], e[bad], p[bad], t[bad], f[bad])
     # seeds of every ball, as in a build (they are what finds vertex-less closed and infinite
     # edges); a seed on the triple of a confirmed edge would only find known vertices: not traced
     seed_pairs, st, sp, stt = b.seeds()
-    need = ~_in_sorted(np.sort(_triple_key(_masked(tri, same_end), n)), _triple_key(st, n))
+    need = ~_in_sorted(np.sort(_triple_key(tri_same, n)), _triple_key(st, n))
     st, sp, stt = _masked(st, need), _masked(sp, need), stt[need]
     # 3. the rest is traced; the other half-edge of a failed edge has the old end as a hint, and
     # an old edge to infinity from a kept vertex is expected to be one again (hint t = -inf: its
